@@ -1,0 +1,69 @@
+"""drum2d: 2D rotating drum, thesis chapter 2 (Table 2.II, Figs. 2.5-2.10).
+
+Discs of wheat-grain size and mass move in the drum's cross-section (x-z plane). The drum is
+filled at rest by dropping grains from a hexagonal lattice and letting them settle, coloured in
+two horizontal layers (lower half / upper half by count), then turned at `rpm`.
+Baffles: four straight plates normal to the wall, evenly spaced, one grain thick (about the
+5 mm plates of the thesis), `small` 5 cm (33% of R at D = 0.3 m) or `large` 10 cm (67% of R),
+built from overlapping geometry particles turning with the mantle.
+Particle counts: the thesis' N for (D, fill) when listed (SPEC section 2), otherwise the
+packing that reproduces them; `n_particles` > 0 overrides.
+Reports: entropy of mixing vs rotations, mixing time at S = 0.9, top-area/volume ratio
+(Eq. A4) and Froude number.
+"""
+import math
+
+from ssf_taichi.analysis import entropy_cell_size_2d, froude, top_area_volume_ratio
+from ssf_taichi.drums import drum_model, fill_count_2d
+from ssf_taichi.errors import SSFInputError
+from ssf_taichi.io.render import View
+from ssf_taichi.material import WHEAT
+from ssf_taichi.scene import Param, Setup
+
+NAME = "drum2d"
+DESCRIPTION = "2D rotating drum (ch. 2): fill level, scale, rpm and baffle studies."
+PARAMS = [
+    Param("diameter", 0.3, "m", "drum diameter (thesis: 0.148/0.15, 0.3, 1.0)", lo=0.03, hi=3.0),
+    Param("fill", 0.33, "-", "fill level: bed volume / drum volume (thesis 0.2, 0.33, 0.4)", lo=0.01, hi=1.0),
+    Param("rpm", 0.5, "rpm", "rotation speed (thesis 0.5, 2, 5)", lo=-200.0, hi=200.0),
+    Param("baffles", "none", "-", "four straight baffles", choices=("none", "small", "large")),
+    Param("baffle_length", 0.0, "m", "baffle length; 0 = 0.05 (small) / 0.10 (large)", lo=0.0, hi=1.5),
+    Param("n_particles", 0, "-", "number of grains; 0 = thesis count for (diameter, fill)", lo=0, hi=200000),
+    Param("settle_time", 1.0, "s", "maximum settling time before rotation starts", lo=0.0, hi=20.0),
+    Param("rotation", False, "-", "integrate grain spins (off in ch. 2)"),
+]
+DEFAULT_RUN = {"rotations": 3.0}
+
+THESIS_N = {(0.3, 0.2): 682, (0.3, 0.33): 1137, (0.3, 0.4): 1364, (0.148, 0.33): 277,
+            (0.15, 0.33): 277, (1.0, 0.33): 12634}
+
+
+def particle_count(D, eps, d=WHEAT.d_p):
+    for (dd, ee), n in THESIS_N.items():
+        if abs(dd - D) < 1e-9 and abs(ee - eps) < 1e-9:
+            return n
+    return fill_count_2d(D, eps, d)
+
+
+def build(p, ctx):
+    D, eps = p["diameter"], p["fill"]
+    R = D / 2
+    mat = WHEAT.with_(rotation=p["rotation"])
+    n = p["n_particles"] or particle_count(D, eps)
+    omega = p["rpm"] * 2 * math.pi / 60
+    blen = p["baffle_length"] or {"none": 0.0, "small": 0.05, "large": 0.10}[p["baffles"]]
+    if blen >= R:
+        raise SSFInputError(f"baffle_length = {blen} m must be < drum radius {R} m")
+    b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
+                             seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt)
+    b.info["title"] = f"drum2d D={D} m fill={eps}"
+    model = b.finalize(lo, hi)
+    bed_area = n * math.pi * mat.d_p ** 2 / 4 / 0.82
+    results = {"froude": froude(omega, R)}
+    if eps < 0.5:
+        results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, eps)
+    return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega,
+                 analysis={"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)}},
+                 results=results,
+                 parameters_si={"diameter_m": D, "fill": eps, "omega_rad_s": omega,
+                                "baffle_length_m": blen, "n_particles": n})

@@ -1,0 +1,85 @@
+"""Builders shared by the drum scenes: settled, coloured drum models in 2D and 3D.
+
+Contract: `drum2d_model(...)` and `drum3d_model(...)` return (Model, info) for a drum of
+diameter D (m) filled with n grains, settled at rest (cached) and coloured in two halves, then
+set turning at omega (rad/s). Baffles are geometry particles rotating with the mantle. In 3D
+the drum axis is y; an inclined drum (ch. 3) is modelled in the drum frame by tilting gravity
+by `incline_rad` about x, so the mantle and end plates stay axis-aligned.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import baffles, fill
+from .model import GRAVITY, ModelBuilder
+from .settle import layer_tags, settle
+from .walls import DrumMantle, Plane, Rotation
+
+
+def fill_count_2d(D: float, eps: float, d: float, packing: float = 0.82) -> int:
+    """Grains (discs of diameter d) filling a fraction eps of a 2D drum of diameter D at a
+    random-close packing fraction (area) `packing` (0.82 reproduces the thesis' N = 1137 at
+    D = 0.3 m, eps = 0.33)."""
+    area = eps * math.pi * (D / 2) ** 2
+    return int(round(packing * area / (math.pi * d * d / 4)))
+
+
+def _builder(dim, material, omega, R, geom, incline_rad=0.0, L=None):
+    b = ModelBuilder(dim, material)
+    if dim == 3 and incline_rad:
+        b.gravity = (0.0, -GRAVITY * math.sin(incline_rad), -GRAVITY * math.cos(incline_rad))
+    center = (0.0,) * dim
+    rot = Rotation(center=center, omega=omega, axis=(0.0, 1.0, 0.0))
+    b.add_wall(DrumMantle(R, rot))
+    if dim == 3:
+        b.add_wall(Plane((0.0, -L / 2, 0.0), (0.0, 1.0, 0.0), rotation=rot, name="end_plate_front"))
+        b.add_wall(Plane((0.0, L / 2, 0.0), (0.0, -1.0, 0.0), rotation=rot, name="end_plate_back"))
+    if len(geom):
+        b.add_geometry(geom, motion=b.add_motion(rot), tag=-1)
+    return b
+
+
+def _box(dim, R, L):
+    if dim == 2:
+        return (-R, -R), (R, R)
+    return (-R, -L / 2, -R), (R, L / 2, R)
+
+
+def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str = "none",
+               baffle_height: float = 0.0, n_baffles: int = 4, L: float | None = None,
+               incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
+               settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None):
+    R = D / 2
+    d = material.d_p
+    rng = np.random.default_rng(seed)
+    inc = math.radians(incline_deg)
+    if dim == 2:
+        geom = baffles.straight_2d(R, n_baffles, baffle_height, d) if baffle != "none" else np.zeros((0, 2))
+    elif baffle == "straight":
+        geom = baffles.straight_3d(R, L, n_baffles, baffle_height, d)
+    elif baffle == "curved":
+        geom = baffles.curved_3d(R, L, n_baffles, baffle_height, d)
+    else:
+        geom = np.zeros((0, 3))
+    gr = np.full(len(geom), 0.5 * d)
+    if dim == 2:
+        x0 = fill.hex_in_circle(R, n, d, rng=rng, exclude=(geom, gr))
+    else:
+        x0 = fill.cubic_in_cylinder(R, L, n, d, rng=rng, exclude=(geom, gr))
+    lo, hi = _box(dim, R, L)
+    # settle at rest (rotation off: cheaper and what the thesis does before turning)
+    still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L)
+    still.add_grains(x0)
+    x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt)
+    if colouring == "layers":
+        tag = layer_tags(x, axis=-1)
+    elif colouring == "halves":
+        tag = (x[:, 1] > 0).astype(np.int32)
+    else:
+        raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
+    b = _builder(dim, material, omega, R, geom, inc, L)
+    b.add_grains(x, tag=tag)
+    b.info.update(n_geometry=len(geom))
+    return b, (lo, hi)

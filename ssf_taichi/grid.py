@@ -1,0 +1,135 @@
+"""Dense uniform cell grid rebuilt every step by counting sort (SPEC section 1).
+
+Contract: `CellGrid(lo, hi, cell_size, n_items, capacity)` owns the fields
+  count   (n_cells,)    particles per cell,
+  start   (n_cells,)    exclusive prefix sum of count (own blocked scan: deterministic, CPU-safe),
+  sorted  (n_items,)    particle ids grouped by cell, ascending id inside each cell,
+  pcell   (n_items,)    cell of each particle,
+and flags `overflow_cell[None]` (a cell whose count exceeded `capacity`, else -1) and
+`outside[None]` (a particle outside the grid box, else -1, counted in the nearest edge cell).
+`build(x, n)` is a `@ti.func` made of top-level loops, so a kernel can call it once per step
+(parallel) or inside a serial step loop (fused small-N mode). `for_neighbours` is used by the
+contact kernels via `cell_of`/`stencil`. Cell size must be >= the largest contact distance.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+SCAN_BLOCK = 1024
+
+
+@ti.data_oriented
+class CellGrid:
+    def __init__(self, lo, hi, cell_size: float, n_items: int, capacity: int):
+        self.dim = len(lo)
+        self.cell_size = float(cell_size)
+        self.lo = tuple(float(c) for c in lo)
+        self.shape = tuple(max(1, int(math.ceil((h - l) / cell_size))) for l, h in zip(lo, hi))
+        self.n_cells = int(np.prod(self.shape))
+        self.n_items = max(1, int(n_items))
+        self.capacity = int(capacity)
+        self.n_blocks = (self.n_cells + SCAN_BLOCK - 1) // SCAN_BLOCK
+        self.count = ti.field(ti.i32, self.n_cells)
+        self.fill = ti.field(ti.i32, self.n_cells)
+        self.start = ti.field(ti.i32, self.n_cells)
+        self.block_sum = ti.field(ti.i32, self.n_blocks)
+        self.sorted = ti.field(ti.i32, self.n_items)
+        self.pcell = ti.field(ti.i32, self.n_items)
+        self.overflow_cell = ti.field(ti.i32, ())
+        self.outside = ti.field(ti.i32, ())
+        self.reset_flags()
+
+    @property
+    def nbytes(self) -> int:
+        return 4 * (3 * self.n_cells + self.n_blocks + 2 * self.n_items)
+
+    def reset_flags(self):
+        self.overflow_cell[None] = -1
+        self.outside[None] = -1
+
+    @ti.func
+    def cell_coord(self, x):
+        """Integer cell coordinates of x, clamped into the grid (and whether it was inside)."""
+        c = ti.Vector([0] * self.dim)
+        inside = 1
+        for d in ti.static(range(self.dim)):
+            k = int(ti.floor((x[d] - self.lo[d]) / self.cell_size))
+            if k < 0 or k >= self.shape[d]:
+                inside = 0
+            c[d] = ti.min(ti.max(k, 0), self.shape[d] - 1)
+        return c, inside
+
+    @ti.func
+    def flat(self, c):
+        idx = c[0]
+        for d in ti.static(range(1, self.dim)):
+            idx = idx * self.shape[d] + c[d]
+        return idx
+
+    @ti.func
+    def in_grid(self, c):
+        ok = 1
+        for d in ti.static(range(self.dim)):
+            if c[d] < 0 or c[d] >= self.shape[d]:
+                ok = 0
+        return ok
+
+    @ti.func
+    def build(self, x: ti.template(), n: ti.i32):
+        """Counting sort of the first n positions of field x into cells."""
+        for c in range(self.n_cells):
+            self.count[c] = 0
+            self.fill[c] = 0
+        for i in range(n):
+            c, inside = self.cell_coord(x[i])
+            if not inside:
+                ti.atomic_max(self.outside[None], i)
+            f = self.flat(c)
+            self.pcell[i] = f
+            ti.atomic_add(self.count[f], 1)
+        # blocked exclusive scan: block totals in parallel, block offsets serially, then fill in
+        for b in range(self.n_blocks):
+            s = 0
+            for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, self.n_cells)):
+                s += self.count[k]
+            self.block_sum[b] = s
+        for b in range(1):  # one iteration: runs serially
+            acc = 0
+            for k in range(self.n_blocks):
+                s = self.block_sum[k]
+                self.block_sum[k] = acc
+                acc += s
+        for b in range(self.n_blocks):
+            acc = self.block_sum[b]
+            for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, self.n_cells)):
+                self.start[k] = acc
+                cnt = self.count[k]
+                acc += cnt
+                if cnt > self.capacity:
+                    ti.atomic_max(self.overflow_cell[None], k)
+        for i in range(n):
+            f = self.pcell[i]
+            slot = ti.atomic_add(self.fill[f], 1)
+            self.sorted[self.start[f] + slot] = i
+        # ascending ids inside each cell: makes force sums independent of thread timing
+        for c in range(self.n_cells):
+            s0 = self.start[c]
+            m = self.count[c]
+            for a in range(1, m):
+                key = self.sorted[s0 + a]
+                b = a - 1
+                while b >= 0 and self.sorted[s0 + b] > key:
+                    self.sorted[s0 + b + 1] = self.sorted[s0 + b]
+                    b -= 1
+                self.sorted[s0 + b + 1] = key
+
+    @ti.kernel
+    def build_kernel(self, x: ti.template(), n: ti.i32):
+        self.build(x, n)
+
+    def stencil_offsets(self):
+        """Static list of neighbour-cell offsets (9 in 2D, 27 in 3D)."""
+        rng = [(-1, 0, 1)] * self.dim
+        return [tuple(o) for o in np.array(np.meshgrid(*rng, indexing="ij")).reshape(self.dim, -1).T]

@@ -1,0 +1,70 @@
+"""Taichi initialisation: backend choice and floating-point precision.
+
+Contract: `init()` must be called before any field is created (no field exists at import time
+anywhere in the package). `real()` returns the Taichi float type chosen for DEM state.
+`arch="auto"` picks CUDA only when an NVIDIA device node exists, and otherwise the CPU: on
+machines without a GPU, `ti.gpu` can crash inside Taichi's OpenGL probe, so it is never asked for.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+
+os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+
+ARCHES = ("auto", "cpu", "cuda", "vulkan")
+PRECISIONS = ("f32", "f64")
+DEFAULT_PRECISION = "f64"  # f32 halves memory traffic but loses tiny overlaps and heat increments
+
+_state = {"arch": None, "precision": None, "threads": None}
+
+
+def _has_nvidia() -> bool:
+    return os.path.exists("/dev/nvidia0") or (shutil.which("nvidia-smi") is not None
+                                               and os.path.exists("/proc/driver/nvidia"))
+
+
+def resolve_arch(arch: str) -> str:
+    """Map a user arch name to a concrete backend name ('cpu', 'cuda', 'vulkan')."""
+    from .errors import SSFInputError
+    if arch not in ARCHES:
+        raise SSFInputError(f"arch must be one of {', '.join(ARCHES)}; got {arch!r}")
+    if arch == "auto":
+        return "cuda" if _has_nvidia() else "cpu"
+    return arch
+
+
+def init(arch: str = "cpu", precision: str = DEFAULT_PRECISION, seed: int = 0,
+         debug: bool = False, cpu_threads: int | None = None) -> str:
+    """(Re-)initialise Taichi. Returns the concrete arch used.
+
+    All previously created fields become invalid; callers must rebuild simulations afterwards.
+    """
+    import taichi as ti
+    from .errors import SSFInputError
+    if precision not in PRECISIONS:
+        raise SSFInputError(f"precision must be one of {', '.join(PRECISIONS)}; got {precision!r}")
+    concrete = resolve_arch(arch)
+    ti_arch = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[concrete]
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(arch=ti_arch, default_fp=fp, default_ip=ti.i32, random_seed=int(seed),
+                  debug=debug, log_level=ti.WARN, offline_cache=True)
+    if concrete == "cpu" and cpu_threads:
+        kwargs["cpu_max_num_threads"] = int(cpu_threads)
+    ti.init(**kwargs)
+    if concrete != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
+        raise SSFInputError(f"arch {concrete!r} is not available on this machine; use --arch cpu")
+    _state.update(arch=concrete, precision=precision)
+    return concrete
+
+
+def real():
+    """Taichi float type for DEM state (per `init(precision=...)`)."""
+    import taichi as ti
+    if _state["precision"] is None:
+        raise RuntimeError("ssf_taichi.runtime.init() must be called before building a simulation")
+    return ti.f64 if _state["precision"] == "f64" else ti.f32
+
+
+def current() -> dict:
+    return dict(_state)

@@ -1,0 +1,192 @@
+"""Scene files: documented, overridable parameters and the set-up they build.
+
+Contract: a scene is a Python file in `scenes/` (or any path) defining
+  NAME: str, DESCRIPTION: str, PARAMS: list[Param],
+  DEFAULT_RUN: dict with 'rotations' or 'duration_s',
+  build(p: dict, ctx: Context) -> Setup
+`p` holds every parameter (defaults overridden by `--set KEY=VALUE`), parsed and range-checked;
+an unknown key or bad value raises SSFInputError naming the key and what is allowed. `build`
+returns a `Setup` whose Model is ready to run (settled, coloured). The package never imports
+scenes at import time: `load_scene` finds them by name or path.
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .errors import SSFInputError
+
+
+@dataclass(frozen=True)
+class Param:
+    """One scene parameter. `unit` is shown to the user ('m', 'rpm', '-', ...); values are
+    given in that unit and the scene converts to SI. `choices` or `lo`/`hi` bound the value."""
+    name: str
+    default: Any
+    unit: str
+    help: str
+    choices: tuple | None = None
+    lo: float | None = None
+    hi: float | None = None
+
+    def allowed(self) -> str:
+        if self.choices is not None:
+            return "one of " + ", ".join(str(c) for c in self.choices)
+        if self.lo is not None or self.hi is not None:
+            lo = "-inf" if self.lo is None else f"{self.lo:g}"
+            hi = "inf" if self.hi is None else f"{self.hi:g}"
+            return f"a number in [{lo}, {hi}] {self.unit}".rstrip()
+        if isinstance(self.default, bool):
+            return "true or false"
+        if self.default is None or isinstance(self.default, str):
+            return "a string"
+        return f"a {type(self.default).__name__}"
+
+    def parse(self, value):
+        if isinstance(value, str):
+            value = self._from_text(value)
+        if self.choices is not None and value not in self.choices:
+            raise SSFInputError(f"scene parameter {self.name} = {value!r} is not allowed; "
+                                f"allowed: {self.allowed()}")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
+                raise SSFInputError(f"scene parameter {self.name} = {value} {self.unit} is out of "
+                                    f"range; allowed: {self.allowed()}")
+        return value
+
+    def _from_text(self, text: str):
+        d = self.default
+        try:
+            if isinstance(d, bool):
+                low = text.strip().lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError
+            if isinstance(d, int):
+                return int(text)
+            if isinstance(d, float):
+                return float(text)
+            if self.choices is not None and all(isinstance(c, (int, float)) for c in self.choices):
+                return type(self.choices[0])(text)
+        except ValueError:
+            raise SSFInputError(f"scene parameter {self.name} = {text!r} is not valid; "
+                                f"allowed: {self.allowed()}") from None
+        if text.lower() in ("none", "null", ""):
+            return None
+        return text
+
+
+@dataclass
+class Context:
+    """Run-wide settings a scene may use: seed, backend, precision, user dt, cache folder."""
+    seed: int = 0
+    arch: str = "cpu"
+    precision: str = "f64"
+    dt: float | None = None
+    unsafe: bool = False
+    cache_dir: Path | None = None
+    progress: bool = True
+    log: Callable[[str], None] = print
+
+
+@dataclass
+class Setup:
+    """What a scene hands to the run driver.
+
+    model: ready-to-run Model. omega: drum angular speed (rad/s) or None (rotations then
+    unavailable). view: renderer View. analysis: dict naming the analyses that apply, e.g.
+    {'entropy': {'cell_size': 0.02, 'slices': None}, 'axial': {'length': 0.2, ...}}.
+    results: scene-level results known before running (top-area/volume ratio, Froude).
+    parameters_si: the parameters in SI with units, for summary.json.
+    color: 'tag' or (module, field, vmin, vmax) for scalar colouring.
+    """
+    model: Any
+    view: Any
+    omega: float | None = None
+    analysis: dict = field(default_factory=dict)
+    results: dict = field(default_factory=dict)
+    parameters_si: dict = field(default_factory=dict)
+    color: Any = "tag"
+    sim_kwargs: dict = field(default_factory=dict)
+    probes: dict = field(default_factory=dict)
+
+
+def scene_dirs() -> list[Path]:
+    dirs = []
+    if os.environ.get("SSF_SCENES"):
+        dirs.append(Path(os.environ["SSF_SCENES"]))
+    dirs.append(Path(__file__).resolve().parent.parent / "scenes")
+    dirs.append(Path.cwd() / "scenes")
+    out = []
+    for d in dirs:
+        if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
+            out.append(d)
+    return out
+
+
+def available_scenes() -> dict[str, Path]:
+    found = {}
+    for d in scene_dirs():
+        for f in sorted(d.glob("*.py")):
+            if not f.name.startswith("_"):
+                found.setdefault(f.stem, f)
+    return found
+
+
+def load_scene(name_or_path: str):
+    p = Path(name_or_path)
+    if p.suffix == ".py" and p.exists():
+        path = p
+    else:
+        scenes = available_scenes()
+        if name_or_path not in scenes:
+            raise SSFInputError(f"unknown scene {name_or_path!r}; available: "
+                                f"{', '.join(sorted(scenes)) or '(none found)'} (or a path to a .py file)")
+        path = scenes[name_or_path]
+    spec = importlib.util.spec_from_file_location(f"ssf_scene_{path.stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for attr in ("PARAMS", "build"):
+        if not hasattr(mod, attr):
+            raise SSFInputError(f"scene file {path} lacks {attr}")
+    mod.NAME = getattr(mod, "NAME", path.stem)
+    mod.PATH = path
+    return mod
+
+
+def resolve_params(scene, overrides: dict[str, Any]) -> dict:
+    """Defaults overridden by `overrides` (text or typed); unknown keys are an error."""
+    params = {p.name: p for p in scene.PARAMS}
+    unknown = [k for k in overrides if k not in params]
+    if unknown:
+        raise SSFInputError(f"unknown parameter(s) {', '.join(unknown)} for scene {scene.NAME!r}; "
+                            f"allowed: {', '.join(params)}")
+    out = {}
+    for name, prm in params.items():
+        out[name] = prm.parse(overrides[name]) if name in overrides else prm.default
+    check = getattr(scene, "check_params", None)
+    if check:
+        check(out)
+    return out
+
+
+def parse_set_args(items: list[str]) -> dict[str, str]:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise SSFInputError(f"--set expects KEY=VALUE; got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip()] = v.strip()
+    return out
+
+
+def describe(scene) -> str:
+    lines = [f"{scene.NAME}: {getattr(scene, 'DESCRIPTION', '').strip()}"]
+    for p in scene.PARAMS:
+        lines.append(f"    {p.name:<18} default {p.default!r:<10} [{p.unit}]  {p.help}  ({p.allowed()})")
+    return "\n".join(lines)

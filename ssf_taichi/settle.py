@@ -1,0 +1,75 @@
+"""Fill-and-settle: let a loosely packed bed fall and come to rest, with an on-disk cache.
+
+Contract: `settle(model, ...)` runs a Simulation of `model` (walls at rest) until the kinetic
+energy per grain falls below `ke_per_grain_J` (checked every `check_s`) or `max_time_s` passes,
+and returns the settled positions (N, dim) m. Results are cached under `cache_dir` keyed by a
+hash of everything that determines them, so repeated runs and tests reuse a settled bed.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from . import runtime
+
+
+def default_cache_dir() -> Path:
+    return Path(os.environ.get("SSF_CACHE", Path.home() / ".cache" / "ssf_taichi" / "beds"))
+
+
+def _key(model, max_time_s, ke_per_grain_J, dt) -> str:
+    h = hashlib.sha256()
+    for a in (model.x, model.radius, model.mass, model.geom_ref, model.geom_radius):
+        h.update(np.ascontiguousarray(a).tobytes())
+    meta = dict(walls=[w.describe() for w in model.walls], material=model.material.as_dict(),
+                gravity=model.gravity, t=max_time_s, ke=ke_per_grain_J, dt=dt,
+                precision=runtime.current()["precision"], v=3)
+    h.update(json.dumps(meta, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:20]
+
+
+def settle(model, max_time_s: float = 1.0, ke_per_grain_J: float = 1e-9, check_s: float = 0.05,
+           dt: float | None = None, cache_dir: Path | None = None, log=print) -> np.ndarray:
+    from .engine import Simulation
+    cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
+    key = _key(model, max_time_s, ke_per_grain_J, dt)
+    path = cache_dir / f"bed_{key}.npz"
+    if path.exists():
+        try:
+            return np.load(path)["x"]
+        except Exception:  # a truncated cache file is simply recomputed
+            pass
+    sim = Simulation(model, dt=dt)
+    steps = max(1, int(round(check_s / sim.dt)))
+    t_run = 0.0
+    ke = np.inf
+    while t_run < max_time_s:
+        sim.advance(steps)
+        t_run += steps * sim.dt
+        ke = sim.check()["kinetic_energy_J"] / max(model.n_grains, 1)
+        if ke < ke_per_grain_J:
+            break
+    log(f"settled {model.n_grains} grains in {t_run:.2f} s simulated (KE/grain {ke:.2e} J)")
+    x = sim.state()["x"]
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, x=x)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return x
+
+
+def layer_tags(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Two colours in layers along `axis`: the half of the grains with larger coordinate is 1."""
+    if len(x) == 0:
+        return np.zeros(0, np.int32)
+    order = np.argsort(x[:, axis], kind="stable")
+    tag = np.zeros(len(x), np.int32)
+    tag[order[len(x) // 2:]] = 1
+    return tag

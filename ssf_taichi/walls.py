@@ -1,0 +1,164 @@
+"""Analytic walls behind one interface (SPEC section 1; taichi_elements-style colliders).
+
+Contract: a wall is an object with
+  - `query(x, t)` (`@ti.func`): for a particle centre x (m) at time t (s) returns
+    `(gap, n, v_w)`: signed distance (m) from the wall surface to x along the unit normal n that
+    points from the wall into the domain, and the velocity (m/s) of the wall material at the
+    foot point. Overlap of a particle of radius r is `r - gap`.
+  - `gap_np(x, t)` (numpy, shape (N, dim) -> (N,)): same gap on the host, used to refuse
+    out-of-domain initial particles.
+  - `drawables(t)`: outlines for the renderer; `describe()`: a JSON-able dict; `bounds()`:
+    (lo, hi) of the region it encloses, or None if it encloses nothing on its own.
+The kernel loops over a scene's walls with `ti.static`, so each wall type and its parameters are
+compile-time constants and a scene pays only for the walls it has.
+2D coordinates are (x, z) with z up; 3D are (x, y, z) with z up.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+
+def _unit(v) -> tuple:
+    v = np.asarray(v, dtype=float)
+    return tuple(float(c) for c in v / np.linalg.norm(v))
+
+
+@dataclass(frozen=True)
+class Rotation:
+    """Rigid rotation about an axis through `center` (m) at `omega` (rad/s, right-handed about
+    `axis` in 3D; counter-clockwise in the x-z view in 2D). Angle at time t is omega * t."""
+    center: tuple
+    omega: float = 0.0
+    axis: tuple = (0.0, 1.0, 0.0)
+
+    @property
+    def dim(self) -> int:
+        return len(self.center)
+
+    def rotate_np(self, x: np.ndarray, t: float) -> np.ndarray:
+        """Positions (N, dim) of material points whose t=0 positions are x."""
+        c = np.asarray(self.center)
+        th = self.omega * t
+        r = np.asarray(x, dtype=float) - c
+        if self.dim == 2:
+            cs, sn = math.cos(th), math.sin(th)
+            return c + np.stack([cs * r[:, 0] - sn * r[:, 1], sn * r[:, 0] + cs * r[:, 1]], axis=1)
+        a = np.asarray(_unit(self.axis))
+        cs, sn = math.cos(th), math.sin(th)
+        return c + r * cs + np.cross(a, r) * sn + np.outer(r @ a, a) * (1 - cs)
+
+    def velocity_np(self, x: np.ndarray) -> np.ndarray:
+        r = np.asarray(x, dtype=float) - np.asarray(self.center)
+        if self.dim == 2:
+            return self.omega * np.stack([-r[:, 1], r[:, 0]], axis=1)
+        return self.omega * np.cross(np.asarray(_unit(self.axis)), r)
+
+
+@ti.func
+def rotation_velocity(rot: ti.template(), x):
+    """Velocity (m/s) of the material point at x (m) of a body turning with Rotation `rot`."""
+    r = x - ti.Vector(rot.center)
+    v = ti.zero(x)
+    if ti.static(rot.dim == 2):
+        v = rot.omega * ti.Vector([-r[1], r[0]])
+    else:
+        v = rot.omega * ti.Vector(_unit(rot.axis)).cross(r)
+    return v
+
+
+@ti.data_oriented
+class Plane:
+    """Half-space wall: the domain is where (x - point) . normal > 0.
+
+    point: a point on the plane (m); normal: into the domain; rotation: optional Rotation whose
+    velocity the wall material has (drum end plates: friction against the turning plate).
+    `extent`: optional half-size (m) for drawing only."""
+
+    def __init__(self, point, normal, rotation: Rotation | None = None, name: str = "plane"):
+        self.point = tuple(float(c) for c in point)
+        self.normal = _unit(normal)
+        self.rotation = rotation
+        self.name = name
+        self.dim = len(self.point)
+
+    @ti.func
+    def query(self, x, t):
+        p = ti.Vector(self.point)
+        n = ti.Vector(self.normal)
+        gap = (x - p).dot(n)
+        v = ti.zero(x)
+        if ti.static(self.rotation is not None and self.rotation.omega != 0.0):
+            v = rotation_velocity(self.rotation, x - gap * n)
+        return gap, n, v
+
+    def gap_np(self, x, t=0.0):
+        return (np.asarray(x) - np.asarray(self.point)) @ np.asarray(self.normal)
+
+    def drawables(self, t=0.0):
+        if self.dim == 2:
+            p, n = np.asarray(self.point), np.asarray(self.normal)
+            tdir = np.array([-n[1], n[0]])
+            a, b = p - 10 * tdir, p + 10 * tdir
+            return [("segment", a[0], a[1], b[0], b[1])]
+        return []
+
+    def bounds(self):
+        return None
+
+    def describe(self):
+        return {"type": "plane", "name": self.name, "point_m": self.point, "normal": self.normal,
+                "omega_rad_s": self.rotation.omega if self.rotation else 0.0}
+
+
+@ti.data_oriented
+class DrumMantle:
+    """Inside of a cylinder (3D) or circle (2D) of `radius` (m) about `rotation.center`, turning
+    with `rotation` (wall speed omega R at the mantle, Eq. 3.4). In 3D the axis is
+    `rotation.axis`; the mantle is infinite along it (close it with two `Plane` end plates)."""
+
+    def __init__(self, radius: float, rotation: Rotation, name: str = "mantle"):
+        self.radius = float(radius)
+        self.rotation = rotation
+        self.name = name
+        self.dim = rotation.dim
+
+    @ti.func
+    def query(self, x, t):
+        c = ti.Vector(self.rotation.center)
+        r = x - c
+        if ti.static(self.dim == 3):
+            a = ti.Vector(_unit(self.rotation.axis))
+            r = r - r.dot(a) * a
+        rho = r.norm()
+        n = ti.zero(x)
+        if rho > 0:
+            n = -r / rho
+        gap = self.radius - rho
+        v = rotation_velocity(self.rotation, x - gap * n)
+        return gap, n, v
+
+    def gap_np(self, x, t=0.0):
+        r = np.asarray(x, dtype=float) - np.asarray(self.rotation.center)
+        if self.dim == 3:
+            a = np.asarray(_unit(self.rotation.axis))
+            r = r - np.outer(r @ a, a)
+        return self.radius - np.linalg.norm(r, axis=1)
+
+    def drawables(self, t=0.0):
+        c = self.rotation.center
+        return [("circle", c[0], c[-1], self.radius)]
+
+    def bounds(self):
+        c = np.asarray(self.rotation.center)
+        R = self.radius
+        if self.dim == 2:
+            return c - R, c + R
+        return None  # infinite along its axis: the end plates bound it
+
+    def describe(self):
+        return {"type": "drum_mantle", "name": self.name, "radius_m": self.radius,
+                "center_m": self.rotation.center, "axis": _unit(self.rotation.axis),
+                "omega_rad_s": self.rotation.omega}

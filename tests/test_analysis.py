@@ -1,0 +1,307 @@
+"""Fast unit tests of ssf_taichi.analysis (pure numpy; no taichi, no device)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ssf_taichi.analysis import (
+    DEFAULT_N_SLICES,
+    axial_entropy,
+    axial_profile,
+    bed_height,
+    entropy_3d_slices,
+    entropy_cell_size_2d,
+    entropy_of_mixing,
+    fill_angle,
+    fit_dispersion,
+    froude,
+    hogg_profile,
+    mixing_time,
+    rotations_to_mixed,
+    top_area_volume_ratio,
+)
+
+
+def test_analysis_does_not_import_taichi():
+    # Source check, robust to other tests having imported taichi in this process.
+    import ast
+    import pathlib
+
+    import ssf_taichi.analysis as pkg
+
+    for path in pathlib.Path(pkg.__file__).parent.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            assert not any(n.split(".")[0] == "taichi" for n in names), path.name
+
+
+# ---------------------------------------------------------------- entropy of mixing
+
+def _lattice_2d(n=40, h=0.005):
+    """Square lattice of n x n points at spacing h (m), shape (n*n, 2), cell-centred."""
+    g = (np.arange(n) + 0.5) * h
+    x, z = np.meshgrid(g, g, indexing="ij")
+    return np.column_stack([x.ravel(), z.ravel()])
+
+
+def test_entropy_zero_for_separated_layers_on_cell_boundaries():
+    pos = _lattice_2d(n=40, h=0.005)  # 0.2 m x 0.2 m
+    tag = (pos[:, 1] > 0.1).astype(int)  # interface z = 0.1 m, a cell boundary below
+    for cell in (0.01, 0.02, 0.05, 0.1):
+        assert entropy_of_mixing(pos, tag, cell, origin=(0.0, 0.0)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_entropy_3d_layers_and_unequal_fractions():
+    rng = np.random.default_rng(1)
+    pos = rng.uniform(0.0, 0.1, size=(5000, 3))
+    tag = (pos[:, 2] >= 0.075).astype(int)  # quarter on top: X1 about 0.25
+    assert entropy_of_mixing(pos, tag, 0.025, origin=(0, 0, 0)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_entropy_near_one_for_random_mixture():
+    rng = np.random.default_rng(42)
+    n = 200_000
+    pos = rng.uniform(0.0, 0.3, size=(n, 2))
+    tag = rng.integers(0, 2, size=n)
+    cell = entropy_cell_size_2d(n, 0.3 * 0.3, target_per_cell=400)
+    s = entropy_of_mixing(pos, tag, cell)
+    assert 0.95 < s <= 1.0 + 1e-12
+
+
+def test_entropy_one_colour_is_nan():
+    pos = _lattice_2d(10)
+    assert math.isnan(entropy_of_mixing(pos, np.zeros(len(pos), int), 0.01))
+    assert math.isnan(entropy_of_mixing(pos, np.ones(len(pos), int), 0.01))
+    # mask that leaves one colour only
+    tag = (pos[:, 0] > 0.025).astype(int)
+    assert math.isnan(entropy_of_mixing(pos, tag, 0.01, mask=tag == 1))
+
+
+def test_entropy_permutation_invariant():
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(-0.15, 0.15, size=(3000, 2))
+    tag = ((pos[:, 1] + 0.02 * rng.standard_normal(3000)) > 0).astype(int)
+    s = entropy_of_mixing(pos, tag, 0.03)
+    perm = rng.permutation(3000)
+    assert entropy_of_mixing(pos[perm], tag[perm], 0.03) == pytest.approx(s, rel=1e-12)
+    assert 0.0 < s < 1.0
+
+
+def test_entropy_hand_computed_two_cells():
+    # cell A: 3 of colour 1, 1 of colour 0; cell B: 0 of colour 1, 4 of colour 0
+    pos = np.array([[0.1, 0.1]] * 4 + [[1.1, 0.1]] * 4)
+    tag = np.array([1, 1, 1, 0, 0, 0, 0, 0])
+    h = lambda x: (x * np.log(x) if x > 0 else 0.0) + ((1 - x) * np.log(1 - x) if x < 1 else 0.0)
+    expected = (h(0.75) * 4 / 8 + h(0.0) * 4 / 8) / h(3 / 8)
+    assert entropy_of_mixing(pos, tag, 1.0, origin=(0, 0)) == pytest.approx(expected, rel=1e-12)
+
+
+def test_entropy_bad_inputs():
+    pos = _lattice_2d(4)
+    with pytest.raises(ValueError, match="cell_size"):
+        entropy_of_mixing(pos, np.zeros(16, int), 0.0)
+    with pytest.raises(ValueError, match="colours 0 and 1"):
+        entropy_of_mixing(pos, np.full(16, 2), 0.01)
+    with pytest.raises(ValueError, match="tag must have shape"):
+        entropy_of_mixing(pos, np.zeros(5, int), 0.01)
+
+
+def test_cell_size_2d_thesis_example():
+    # D = 0.3 m, eps = 0.33, N = 1137: about a 10 x 10 grid over the drum (0.03 m cells)
+    edge = entropy_cell_size_2d(1137, 0.33 * math.pi * 0.15**2)
+    assert edge == pytest.approx(0.0287, abs=5e-4)
+    e = entropy_cell_size_2d(4000, 0.5, target_per_cell=25)
+    assert 4000 / (0.5 / e**2) == pytest.approx(25.0)
+    with pytest.raises(ValueError):
+        entropy_cell_size_2d(0, 1.0)
+
+
+def test_entropy_3d_slices():
+    rng = np.random.default_rng(7)
+    n = 40_000
+    pos = rng.uniform(-0.1, 0.1, size=(n, 3))
+    # radially mixed for y > 0, radially layered (z) for y < 0
+    tag = np.where(pos[:, 1] > 0, rng.integers(0, 2, n), (pos[:, 2] > 0).astype(int))
+    per, mean = entropy_3d_slices(pos, tag, 0.05, 4, axis=1, axis_range=(-0.1, 0.1),
+                                  origin=(-0.1, -0.1))
+    assert per.shape == (4,)
+    assert per[0] == pytest.approx(0.0, abs=1e-12) and per[1] == pytest.approx(0.0, abs=1e-12)
+    assert per[2] > 0.95 and per[3] > 0.95
+    assert mean == pytest.approx(np.mean(per), abs=0.01)
+    # a slice of one colour is nan and excluded from the mean
+    tag2 = tag.copy()
+    tag2[pos[:, 1] < -0.05] = 1
+    per2, mean2 = entropy_3d_slices(pos, tag2, 0.05, 4, axis_range=(-0.1, 0.1))
+    assert math.isnan(per2[0]) and np.all(np.isfinite(per2[1:]))
+    assert np.isfinite(mean2)
+
+
+def test_mixing_time_interpolation_and_none():
+    rot = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    s = np.array([0.1, 0.5, 0.8, 0.95, 0.97])
+    assert mixing_time(rot, s) == pytest.approx(2.0 + 0.1 / 0.15)
+    # synthetic exponential approach, sampled coarsely: linear interpolation of the samples
+    r = np.linspace(0, 10, 21)
+    curve = 1.0 - np.exp(-r / 2.0)
+    i = np.flatnonzero(curve >= 0.9)[0]
+    expect = r[i - 1] + (0.9 - curve[i - 1]) * (r[i] - r[i - 1]) / (curve[i] - curve[i - 1])
+    assert mixing_time(r, curve) == pytest.approx(expect)
+    assert abs(mixing_time(r, curve) - 2.0 * math.log(10.0)) < 0.05
+    assert mixing_time(rot, s, threshold=0.99) is None
+    assert mixing_time(rot, np.full(5, np.nan)) is None
+    assert mixing_time(rot, np.full(5, 0.95)) == 0.0
+    with pytest.raises(ValueError):
+        mixing_time(rot[::-1], s)
+
+
+# ---------------------------------------------------------------- drum geometry (ch. 2 Appendix)
+
+# Thesis Table 2.II: (D in m, eps, R_b in 1/m as printed)
+TABLE_2_II = [(0.3, 0.2, 18.5), (0.3, 0.33, 12.3), (0.3, 0.4, 10.5), (0.15, 0.33, 24.8), (1.0, 0.33, 3.7)]
+
+
+@pytest.mark.parametrize("diameter, eps, rb_thesis", TABLE_2_II)
+def test_table_2_II_top_area_volume_ratio(diameter, eps, rb_thesis):
+    assert top_area_volume_ratio(diameter / 2, eps) == pytest.approx(rb_thesis, abs=0.1)
+
+
+def test_top_area_volume_ratio_scales_as_one_over_r():
+    assert top_area_volume_ratio(0.075, 0.33) == pytest.approx(2 * top_area_volume_ratio(0.15, 0.33))
+
+
+@pytest.mark.parametrize("eps", [1e-9, 1e-4, 0.05, 0.2, 0.33, 0.4, 0.5, 0.7, 0.99, 1 - 1e-9])
+def test_fill_angle_round_trip(eps):
+    theta = fill_angle(eps)
+    assert 0.0 < theta < 2 * math.pi
+    assert (theta - math.sin(theta)) / (2 * math.pi) == pytest.approx(eps, rel=1e-9, abs=1e-15)
+
+
+def test_fill_angle_half_full_is_pi():
+    assert fill_angle(0.5) == pytest.approx(math.pi, abs=1e-12)
+    assert bed_height(0.15, 0.5) == pytest.approx(0.15, abs=1e-12)
+    assert bed_height(0.15, 0.75) > 0.15
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.0, -0.1, 1.5, float("nan"), "x"])
+def test_bad_fill_level_messages(bad):
+    with pytest.raises(ValueError, match=r"fill_level.*\(0, 1\)"):
+        fill_angle(bad)
+    with pytest.raises(ValueError, match="fill_level"):
+        bed_height(0.15, bad)
+
+
+@pytest.mark.parametrize("eps", [0.5, 0.6, 0.9])
+def test_top_area_ratio_rejects_half_full(eps):
+    with pytest.raises(ValueError, match="formula valid for fill_level < 0.5"):
+        top_area_volume_ratio(0.15, eps)
+
+
+def test_froude():
+    omega = 2 * math.pi * 0.5 / 60  # 0.5 rpm
+    assert froude(omega, 0.15) == pytest.approx(omega**2 * 0.15 / 9.81)
+    assert froude(-omega, 0.15, g=9.81) == froude(omega, 0.15)
+    with pytest.raises(ValueError, match="radius_m"):
+        froude(1.0, 0.0)
+
+
+# ---------------------------------------------------------------- axial dispersion (ch. 3)
+
+L = 0.2
+
+
+def test_hogg_profile_initial_step_and_mass():
+    s = np.linspace(0.0, L, 2001)[1:-1]
+    c0 = hogg_profile(s, 0.0, 4e-5, L, n_terms=2000)
+    away = np.abs(s - L / 2) > 0.01
+    assert np.allclose(c0[away & (s > L / 2)], 1.0, atol=0.02)
+    assert np.allclose(c0[away & (s < L / 2)], 0.0, atol=0.02)
+    c0f = hogg_profile(s, 0.0, 4e-5, L, n_terms=2000, colour1_half="first")
+    assert np.allclose(c0f, 1.0 - c0)
+    # mass is conserved and the profile flattens to 1/2
+    c = hogg_profile(s, 50.0, 4e-5, L)
+    assert np.mean(c) == pytest.approx(0.5, abs=1e-3)
+    assert np.allclose(hogg_profile(s, 1e5, 4e-5, L), 0.5, atol=1e-9)
+    # zero flux at the end plates
+    c_end = hogg_profile(np.array([0.0, 1e-6, L - 1e-6, L]), 20.0, 4e-5, L)
+    assert abs(c_end[1] - c_end[0]) < 1e-6 and abs(c_end[3] - c_end[2]) < 1e-6
+
+
+def test_axial_profile_counts():
+    y = np.array([-0.099, -0.05, -0.01, 0.01, 0.02, 0.099, 0.1, 0.3])
+    tag = np.array([0, 0, 1, 1, 0, 1, 1, 1])
+    centres, C = axial_profile(y, tag, L, 4)
+    assert np.allclose(centres, [-0.075, -0.025, 0.025, 0.075])
+    assert np.allclose(C[:2], [0.0, 0.5]) and C[2] == pytest.approx(0.5) and C[3] == 1.0
+    _, C2 = axial_profile(np.array([-0.09]), np.array([1]), L, 4)
+    assert C2[0] == 1.0 and np.all(np.isnan(C2[1:]))
+
+
+def _synthetic(D, N, n_slices, noise, seed):
+    s = (np.arange(n_slices) + 0.5) * L / n_slices
+    rng = np.random.default_rng(seed)
+    return s, hogg_profile(s, N, D, L) + noise * rng.standard_normal(n_slices)
+
+
+@pytest.mark.parametrize("D", [4e-5, 1e-4])
+def test_fit_dispersion_recovers_D(D):
+    s, c = _synthetic(D, 7.0, 20, 0.005, seed=11)
+    assert fit_dispersion(s, c, 7.0, L) == pytest.approx(D, rel=0.05)
+    s5, c5 = _synthetic(D, 5.0, 20, 0.005, seed=12)
+    joint = fit_dispersion([s5, s], [c5, c], [5.0, 7.0], L)
+    assert joint == pytest.approx(D, rel=0.05)
+
+
+def test_fit_dispersion_exact_and_from_particles():
+    s = (np.arange(10) + 0.5) * 0.02
+    assert fit_dispersion(s, hogg_profile(s, 5.0, 4e-5, L), 5.0, L) == pytest.approx(4e-5, rel=1e-6)
+    # drum-centred particle coordinates -> axial_profile -> fit (colour 1 on y > 0)
+    rng = np.random.default_rng(5)
+    y = rng.uniform(-L / 2, L / 2, 200_000)
+    tag = (rng.uniform(size=y.size) < hogg_profile(y + L / 2, 6.0, 1e-4, L)).astype(int)
+    centres, C = axial_profile(y, tag, L, 20)
+    d = fit_dispersion(centres + L / 2, C, 6.0, L, slice_width_m=L / 20)
+    assert d == pytest.approx(1e-4, rel=0.05)
+
+
+def test_fit_dispersion_errors():
+    s = np.linspace(0.01, 0.19, 10)
+    with pytest.raises(ValueError, match="N_rot = 0"):
+        fit_dispersion(s, hogg_profile(s, 0.0, 1e-4, L), 0.0, L)
+    with pytest.raises(ValueError, match="no finite"):
+        fit_dispersion(s, np.full(10, np.nan), 3.0, L)
+
+
+def test_axial_entropy_limits():
+    assert axial_entropy(np.array([0, 0, 1, 1.0])) == pytest.approx(0.0, abs=1e-15)
+    assert axial_entropy(np.full(10, 0.5)) == pytest.approx(1.0)
+    assert math.isnan(axial_entropy(np.zeros(4)))
+
+
+def test_rotations_to_mixed_monotone_and_scaling():
+    Ds = [1e-5, 4e-5, 7e-5, 1.6e-4, 5e-4]
+    n = [rotations_to_mixed(D, L) for D in Ds]
+    assert all(a > b for a, b in zip(n, n[1:]))
+    # the model depends on D N / L^2 only
+    assert n[1] * 4e-5 == pytest.approx(n[4] * 5e-4, rel=1e-8)
+    assert rotations_to_mixed(4e-5, 2 * L) == pytest.approx(4 * n[1], rel=1e-8)
+    # the threshold is met at the returned N
+    w = L / DEFAULT_N_SLICES
+    s = (np.arange(DEFAULT_N_SLICES) + 0.5) * w
+    c = np.array([hogg_profile(np.linspace(a - w / 2, a + w / 2, 2001), n[1], 4e-5, L).mean() for a in s])
+    assert axial_entropy(c) == pytest.approx(0.9, abs=1e-4)
+
+
+def test_rotations_to_mixed_d4e5_value():
+    # Thesis Table 3.I prints 122 for D_sim = 4e-5; this implementation gives about 91 (see report).
+    n = rotations_to_mixed(4e-5, L)
+    assert 85.0 < n < 95.0
+    assert rotations_to_mixed(4e-5, L, n_slices=1) == 0.0
+    with pytest.raises(ValueError, match="D must be > 0"):
+        rotations_to_mixed(0.0, L)
+    with pytest.raises(ValueError, match="threshold"):
+        rotations_to_mixed(4e-5, L, threshold=1.0)
