@@ -30,7 +30,7 @@ class RunAnalysis:
     def sample(self):
         sim, cfg = self.sim, self.setup.analysis
         st = sim.state()
-        diag = sim.check()
+        diag = sim.diagnostics()
         rot = self.rotations()
         row = dict(time_s=sim.t, rotations=rot if rot is not None else "")
         ent = cfg.get("entropy")
@@ -67,11 +67,16 @@ class RunAnalysis:
 
     def render(self):
         st = self.sim.state()
-        walls = []
-        for w in self.sim.model.walls:
-            walls += w.drawables(self.sim.t)
-        geom = (st["geom_x"], st["geom_radius"]) if "geom_x" in st else None
-        return render(self.setup.view, st["x"], st["radius"], self.colors(st), walls=walls, geometry=geom)
+        proj = self.setup.project or (lambda p: p)
+        if self.setup.overlay is not None:
+            walls = list(self.setup.overlay)
+        else:
+            walls = []
+            for w in self.sim.model.walls:
+                walls += w.drawables(self.sim.t)
+        geom = (proj(st["geom_x"]), st["geom_radius"]) if "geom_x" in st else None
+        return render(self.setup.view, proj(st["x"]), st["radius"], self.colors(st), walls=walls,
+                      geometry=geom)
 
     def finish(self) -> dict:
         res = {}

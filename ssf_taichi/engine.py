@@ -83,6 +83,7 @@ class Simulation:
         self._load(model)
         self.step_count = 0
         self.t0 = 0.0
+        self.last_diag = None
         self.energy_limit_J = energy_limit_J if energy_limit_J else self._default_energy_limit()
         for m in model.modules:
             m.build(self)
@@ -172,8 +173,11 @@ class Simulation:
         return fn * n + ft, ft, visc, has_t
 
     @ti.func
-    def _interactions(self, i, t):
-        """Total force and torque on grain i at time t, plus contact statistics."""
+    def _interactions(self, i, t, stats: ti.template(), half: ti.template()):
+        """Total force and torque on grain i at time t, plus contact statistics (if `stats`).
+
+        half: visit each grain pair once (j > i) and push the reaction straight into f[j] and
+        tq[j]; only valid in a serial loop (the fused small-N kernel)."""
         xi = self.x[i]
         ri = self.radius[i]
         vi = self._vel(i)
@@ -185,39 +189,41 @@ class Simulation:
         ov = 0.0
         n_t = 0
         n_v = 0
-        c, _inside = self.grid.cell_coord(xi)
-        for o in ti.grouped(ti.ndrange(*([(-1, 2)] * self.dim))):
-            cc = c + o
-            if self.grid.in_grid(cc):
-                cf = self.grid.flat(cc)
-                s = self.grid.start[cf]
-                for k in range(s, s + self.grid.count[cf]):
-                    j = self.grid.sorted[k]
-                    if j != i:
-                        dx = xi - self.x[j]
-                        rs = ri + self.radius[j]
-                        d2 = dx.norm_sqr()
-                        if d2 < rs * rs and d2 > 0:
-                            dist = ti.sqrt(d2)
-                            n = dx / dist
-                            delta = rs - dist
-                            mu = self.material.mu_pp
-                            gamma = self.material.gamma_pp
-                            vj = self.v[j]
-                            if j >= self.n:
-                                mu = self.material.mu_pw
-                                gamma = self.material.gamma_pw
-                            else:
-                                vj = self._vel(j)
-                            vrel = vi - vj
-                            if ti.static(self.rotation):
-                                vrel += spin_velocity(wi, -ri * n)
-                                if j < self.n:
-                                    vrel -= spin_velocity(self._spin(j), self.radius[j] * n)
-                            fc, ft, visc, has_t = self._law(delta, n, vrel, mu, gamma)
-                            fi += fc
-                            if ti.static(self.rotation):
-                                tqi += torque(-ri * n, ft)
+        cf = self.grid.pcell[i]
+        for r in ti.static(self.grid.row_offsets()):
+            for k in range(self.grid.start[cf + r - 1], self.grid.start[cf + r + 2]):
+                j = self.grid.sorted[k]
+                if (j > i) if ti.static(half) else (j != i):
+                    dx = xi - self.x[j]
+                    rs = ri + self.radius[j]
+                    d2 = dx.norm_sqr()
+                    if d2 < rs * rs and d2 > 0:
+                        dist = ti.sqrt(d2)
+                        n = dx / dist
+                        delta = rs - dist
+                        mu = self.material.mu_pp
+                        gamma = self.material.gamma_pp
+                        vj = self.v[j]
+                        if j >= self.n:
+                            mu = self.material.mu_pw
+                            gamma = self.material.gamma_pw
+                        else:
+                            vj = self._vel(j)
+                        vrel = vi - vj
+                        if ti.static(self.rotation):
+                            vrel += spin_velocity(wi, -ri * n)
+                            if j < self.n:
+                                vrel -= spin_velocity(self._spin(j), self.radius[j] * n)
+                        fc, ft, visc, has_t = self._law(delta, n, vrel, mu, gamma)
+                        fi += fc
+                        if ti.static(self.rotation):
+                            tqi += torque(-ri * n, ft)
+                        if ti.static(half):
+                            if j < self.n:
+                                self.f[j] -= fc
+                                if ti.static(self.rotation):
+                                    self.tq[j] += torque(self.radius[j] * n, -ft)
+                        if ti.static(stats):
                             ov = ti.max(ov, delta / rs)
                             n_t += has_t
                             n_v += visc
@@ -232,9 +238,10 @@ class Simulation:
                 fi += fc
                 if ti.static(self.rotation):
                     tqi += torque(-ri * n, ft)
-                ov = ti.max(ov, delta / (2 * ri))
-                n_t += has_t
-                n_v += visc
+                if ti.static(stats):
+                    ov = ti.max(ov, delta / (2 * ri))
+                    n_t += has_t
+                    n_v += visc
         return fi, tqi, ov, n_t, n_v
 
     @ti.func
@@ -262,17 +269,28 @@ class Simulation:
         if ti.static(self.dim == 2):
             out = c + ti.Vector([cs * r[0] - sn * r[1], sn * r[0] + cs * r[1]])
         else:
-            a = ti.Vector([float(u) for u in np.asarray(rot.axis) / np.linalg.norm(rot.axis)], dt=self.real)
+            a = ti.Vector(rot.axis, dt=self.real)
             out = c + r * cs + a.cross(r) * sn + a * r.dot(a) * (1 - cs)
         return out
 
     @ti.func
     def _forces(self, t):
-        for i in range(self.n):
-            fi, tqi, _ov, _nt, _nv = self._interactions(i, t)
-            self.f[i] = fi
-            if ti.static(self.rotation):
-                self.tq[i] = tqi
+        if ti.static(self.fused):
+            for i in range(self.n):
+                self.f[i] = ti.zero(self.f[i])
+                if ti.static(self.rotation):
+                    self.tq[i] = ti.zero(self.tq[i])
+            for i in range(self.n):
+                fi, tqi, _ov, _nt, _nv = self._interactions(i, t, False, True)
+                self.f[i] += fi
+                if ti.static(self.rotation):
+                    self.tq[i] += tqi
+        else:
+            for i in range(self.n):
+                fi, tqi, _ov, _nt, _nv = self._interactions(i, t, False, False)
+                self.f[i] = fi
+                if ti.static(self.rotation):
+                    self.tq[i] = tqi
 
     @ti.func
     def _integrate(self):
@@ -295,7 +313,7 @@ class Simulation:
     def _step_body(self, t):
         if ti.static(self.ng > 0):
             self._move_geometry(t)
-        self.grid.build(self.x, self.nt)
+        self.grid.build(self.x, self.nt, not self.fused)
         self._forces(t)
         self._integrate()
 
@@ -313,7 +331,7 @@ class Simulation:
     def _refresh_geometry_and_grid(self, t: ti.f64):
         if ti.static(self.ng > 0):
             self._move_geometry(t)
-        self.grid.build(self.x, self.nt)
+        self.grid.build(self.x, self.nt, True)
 
     @ti.kernel
     def _diagnose(self, t: ti.f64):
@@ -339,7 +357,7 @@ class Simulation:
                 e += 0.5 * wi.norm_sqr() / self.inv_inertia[i]
             self.ke[None] += ti.cast(e, ti.f64)
             ti.atomic_max(self.vmax2[None], ti.cast(vi.norm_sqr(), ti.f64))
-            _f, _tq, ov, nt, nv = self._interactions(i, t)
+            _f, _tq, ov, nt, nv = self._interactions(i, t, True, False)
             old = ti.atomic_max(self.max_ov[None], ti.cast(ov, ti.f64))
             if ov > old:
                 self.max_ov_idx[None] = i
@@ -423,11 +441,28 @@ class Simulation:
             raise SimulationError(f"kinetic energy {ke:.4g} J exceeds the runaway limit "
                                   f"{self.energy_limit_J:.4g} J: the integration is unstable",
                                   step, t)
-        return dict(kinetic_energy_J=ke, max_overlap_rel=ov, max_speed_m_s=math.sqrt(self.vmax2[None]),
-                    tangential_contacts=int(self.n_tan[None]), viscous_contacts=int(self.n_visc[None]))
+        self.last_diag = dict(step=step, kinetic_energy_J=ke, max_overlap_rel=ov,
+                              max_speed_m_s=math.sqrt(self.vmax2[None]),
+                              tangential_contacts=int(self.n_tan[None]),
+                              viscous_contacts=int(self.n_visc[None]))
+        return self.last_diag
 
     def diagnostics(self) -> dict:
+        """Diagnostics of the current state (the last check's if it is current)."""
+        if self.last_diag is not None and self.last_diag["step"] == self.step_count:
+            return self.last_diag
         return self.check()
+
+    def warmup(self) -> float:
+        """Compile the step kernel (JIT) without advancing; returns seconds spent."""
+        import time
+        t0 = time.perf_counter()
+        if self.fused:
+            self._step_fused(self.t, 0)
+        else:
+            self.advance(1, check=False)  # a parallel step kernel compiles on its first step
+        ti.sync()
+        return time.perf_counter() - t0
 
     def state(self) -> dict:
         """Numpy copies: x (N, dim) m, v (N, dim) m/s, tag (N,), w spins, geometry positions."""

@@ -26,14 +26,14 @@ class CellGrid:
         self.dim = len(lo)
         self.cell_size = float(cell_size)
         self.lo = tuple(float(c) for c in lo)
-        self.shape = tuple(max(1, int(math.ceil((h - l) / cell_size))) for l, h in zip(lo, hi))
+        self.shape = tuple(max(3, int(math.ceil((h - l) / cell_size))) for l, h in zip(lo, hi))
         self.n_cells = int(np.prod(self.shape))
         self.n_items = max(1, int(n_items))
         self.capacity = int(capacity)
         self.n_blocks = (self.n_cells + SCAN_BLOCK - 1) // SCAN_BLOCK
         self.count = ti.field(ti.i32, self.n_cells)
         self.fill = ti.field(ti.i32, self.n_cells)
-        self.start = ti.field(ti.i32, self.n_cells)
+        self.start = ti.field(ti.i32, self.n_cells + 1)  # start[n_cells] = total
         self.block_sum = ti.field(ti.i32, self.n_blocks)
         self.sorted = ti.field(ti.i32, self.n_items)
         self.pcell = ti.field(ti.i32, self.n_items)
@@ -43,7 +43,7 @@ class CellGrid:
 
     @property
     def nbytes(self) -> int:
-        return 4 * (3 * self.n_cells + self.n_blocks + 2 * self.n_items)
+        return 4 * (3 * self.n_cells + 1 + self.n_blocks + 2 * self.n_items)
 
     def reset_flags(self):
         self.overflow_cell[None] = -1
@@ -51,14 +51,18 @@ class CellGrid:
 
     @ti.func
     def cell_coord(self, x):
-        """Integer cell coordinates of x, clamped into the grid (and whether it was inside)."""
+        """Integer cell coordinates of x and whether x is in the interior of the grid.
+
+        The outermost layer of cells is a margin that must stay empty: a particle there (or
+        beyond) is flagged as outside and counted in the nearest interior cell, so that every
+        stencil of an interior cell stays inside the grid without bounds checks."""
         c = ti.Vector([0] * self.dim)
         inside = 1
         for d in ti.static(range(self.dim)):
-            k = int(ti.floor((x[d] - self.lo[d]) / self.cell_size))
-            if k < 0 or k >= self.shape[d]:
+            k = int(ti.floor((x[d] - self.lo[d]) * (1.0 / self.cell_size)))
+            if k < 1 or k > self.shape[d] - 2:
                 inside = 0
-            c[d] = ti.min(ti.max(k, 0), self.shape[d] - 1)
+            c[d] = ti.min(ti.max(k, 1), self.shape[d] - 2)
         return c, inside
 
     @ti.func
@@ -68,17 +72,22 @@ class CellGrid:
             idx = idx * self.shape[d] + c[d]
         return idx
 
-    @ti.func
-    def in_grid(self, c):
-        ok = 1
-        for d in ti.static(range(self.dim)):
-            if c[d] < 0 or c[d] >= self.shape[d]:
-                ok = 0
-        return ok
+    def row_offsets(self) -> list[int]:
+        """Flat-index offsets of the rows of the 3^dim stencil (3 in 2D, 9 in 3D). Row r of
+        cell f spans cells f + r - 1 .. f + r + 1, contiguous in `sorted` because the last axis
+        varies fastest, i.e. `sorted[start[f + r - 1] : start[f + r + 2]]`."""
+        if self.dim == 2:
+            n1 = self.shape[1]
+            return [-n1, 0, n1]
+        n1, n2 = self.shape[1], self.shape[2]
+        return [a * n1 * n2 + b * n2 for a in (-1, 0, 1) for b in (-1, 0, 1)]
 
     @ti.func
-    def build(self, x: ti.template(), n: ti.i32):
-        """Counting sort of the first n positions of field x into cells."""
+    def build(self, x: ti.template(), n: ti.i32, sort_cells: ti.template()):
+        """Counting sort of the first n positions of field x into cells.
+
+        sort_cells: order ids inside each cell (needed after a parallel scatter for
+        reproducible sums; a serial scatter is already in ascending order)."""
         for c in range(self.n_cells):
             self.count[c] = 0
             self.fill[c] = 0
@@ -109,12 +118,13 @@ class CellGrid:
                 acc += cnt
                 if cnt > self.capacity:
                     ti.atomic_max(self.overflow_cell[None], k)
+        self.start[self.n_cells] = n
         for i in range(n):
             f = self.pcell[i]
             slot = ti.atomic_add(self.fill[f], 1)
             self.sorted[self.start[f] + slot] = i
         # ascending ids inside each cell: makes force sums independent of thread timing
-        for c in range(self.n_cells):
+        for c in range(self.n_cells if ti.static(sort_cells) else 0):
             s0 = self.start[c]
             m = self.count[c]
             for a in range(1, m):
@@ -127,7 +137,7 @@ class CellGrid:
 
     @ti.kernel
     def build_kernel(self, x: ti.template(), n: ti.i32):
-        self.build(x, n)
+        self.build(x, n, True)
 
     def stencil_offsets(self):
         """Static list of neighbour-cell offsets (9 in 2D, 27 in 3D)."""

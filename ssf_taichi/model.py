@@ -203,10 +203,13 @@ class ModelBuilder:
         x, r = model.x, model.radius
         if len(x) == 0:
             return
-        lo, hi = np.asarray(model.lo), np.asarray(model.hi)
+        # the grid's outer layer of cells is an empty margin: grains must start inside it
+        lo = np.asarray(model.lo) + model.cell_size
+        hi = np.asarray(model.hi) - model.cell_size
         out = np.where(np.any((x < lo) | (x > hi), axis=1))[0]
         if len(out):
-            raise SSFInputError(f"{len(out)} grains lie outside the domain box {model.lo}..{model.hi} m "
+            raise SSFInputError(f"{len(out)} grains lie outside the domain box "
+                                f"{tuple(lo.round(6))}..{tuple(hi.round(6))} m "
                                 f"(first: particle {out[0]} at {x[out[0]].round(5).tolist()})")
         for wall in model.walls:
             gap = wall.gap_np(x, 0.0)

@@ -52,6 +52,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
     if precision not in runtime.PRECISIONS:
         raise SSFInputError(f"precision must be f32 or f64; got {precision!r}")
 
+    t_start = time.perf_counter()
     runtime.init(concrete, precision, seed=seed)
     ctx = Context(seed=seed, arch=concrete, precision=precision, dt=dt, unsafe=unsafe, log=log)
     t_setup = time.perf_counter()
@@ -70,7 +71,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
         duration_s = rotations * 2 * math.pi / abs(setup.omega)
     n_steps = int(round(duration_s / sim.dt))
     n_frames = frames if frames is not None else 60
-    metrics_every_s = metrics_every_s or (duration_s / 200 if duration_s > 0 else 1.0)
+    metrics_every_s = metrics_every_s or (duration_s / 100 if duration_s > 0 else 1.0)
     metric_every = max(1, int(round(metrics_every_s / sim.dt)))
     frame_every = max(1, n_steps // max(n_frames - 1, 1)) if n_frames > 1 else n_steps + 1
 
@@ -96,7 +97,9 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                    duration_s=duration_s, rotations=(duration_s * abs(setup.omega) / (2 * math.pi)
                                                      if setup.omega else None),
                    steps=0, wall_time_s=None, particle_steps_per_s=None, setup_time_s=setup_s,
-                   fused_kernel=sim.fused, versions=_versions(), command=" ".join(sys.argv),
+                   fused_kernel=sim.fused, versions=_versions(),
+                   timing_note="wall_time_s counts DEM stepping only: JIT compilation (warm-up), "
+                               "settling, sampling, rendering and writing are excluded", command=" ".join(sys.argv),
                    results=dict(setup.results))
     writer.summary(summary)
     log(f"{scene.NAME}: {sim.n} grains, {sim.ng} geometry particles, dt = {sim.dt:.3g} s "
@@ -114,10 +117,12 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
 
     t_wall = 0.0
     error = None
+    compile_s = None
     bar = RunProgress(n_steps, sim.n + sim.ng, enabled=progress)
     try:
         sample()
-        done = 0
+        compile_s = sim.warmup()
+        done = sim.step_count
         while done < n_steps:
             nxt = min(n_steps, (done // metric_every + 1) * metric_every,
                       (done // frame_every + 1) * frame_every)
@@ -137,7 +142,8 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
         movie_path = frames_w.close()
         if viewer is not None:
             viewer.close()
-        summary.update(steps=sim.step_count, wall_time_s=t_wall,
+        summary.update(steps=sim.step_count, wall_time_s=t_wall, compile_time_s=compile_s,
+                       total_time_s=time.perf_counter() - t_start,
                        particle_steps_per_s=(sim.step_count * (sim.n + sim.ng) / t_wall) if t_wall > 0 else None,
                        steps_per_s=(sim.step_count / t_wall) if t_wall > 0 else None,
                        simulated_time_s=sim.t, movie=str(movie_path.name) if movie_path else None,

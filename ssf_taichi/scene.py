@@ -114,6 +114,10 @@ class Setup:
     color: Any = "tag"
     sim_kwargs: dict = field(default_factory=dict)
     probes: dict = field(default_factory=dict)
+    #: optional (N, dim) -> (N, dim) map applied to positions before rendering (e.g. a 3D top
+    #: view), and the wall outlines to draw with it (None: the walls' own drawables)
+    project: Callable | None = None
+    overlay: list | None = None
 
 
 def scene_dirs() -> list[Path]:

@@ -34,6 +34,10 @@ class Rotation:
     omega: float = 0.0
     axis: tuple = (0.0, 1.0, 0.0)
 
+    def __post_init__(self):
+        object.__setattr__(self, "center", tuple(float(c) for c in self.center))
+        object.__setattr__(self, "axis", _unit(self.axis))
+
     @property
     def dim(self) -> int:
         return len(self.center)
@@ -65,7 +69,7 @@ def rotation_velocity(rot: ti.template(), x):
     if ti.static(rot.dim == 2):
         v = rot.omega * ti.Vector([-r[1], r[0]])
     else:
-        v = rot.omega * ti.Vector(_unit(rot.axis)).cross(r)
+        v = rot.omega * ti.Vector(rot.axis).cross(r)
     return v
 
 
@@ -81,6 +85,7 @@ class Plane:
         self.point = tuple(float(c) for c in point)
         self.normal = _unit(normal)
         self.rotation = rotation
+        self.moving = rotation is not None and rotation.omega != 0.0
         self.name = name
         self.dim = len(self.point)
 
@@ -90,7 +95,7 @@ class Plane:
         n = ti.Vector(self.normal)
         gap = (x - p).dot(n)
         v = ti.zero(x)
-        if ti.static(self.rotation is not None and self.rotation.omega != 0.0):
+        if ti.static(self.moving):
             v = rotation_velocity(self.rotation, x - gap * n)
         return gap, n, v
 
@@ -130,7 +135,7 @@ class DrumMantle:
         c = ti.Vector(self.rotation.center)
         r = x - c
         if ti.static(self.dim == 3):
-            a = ti.Vector(_unit(self.rotation.axis))
+            a = ti.Vector(self.rotation.axis)
             r = r - r.dot(a) * a
         rho = r.norm()
         n = ti.zero(x)

@@ -68,8 +68,13 @@ class RunWriter:
         self.rows.append(dict(row))
 
     def column(self, name: str) -> np.ndarray:
-        return np.array([r.get(name, np.nan) if r.get(name) is not None else np.nan
-                         for r in self.rows], dtype=float)
+        """Values of one metric as floats (nan where missing or blank)."""
+        def num(v):
+            try:
+                return float(v)
+            except (TypeError, ValueError):
+                return np.nan
+        return np.array([num(r.get(name)) for r in self.rows], dtype=float)
 
     def summary(self, data: dict):
         path = self.dir / "summary.json"

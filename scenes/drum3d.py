@@ -1,0 +1,89 @@
+"""drum3d: 3D rotating drum, thesis chapter 3 (Table 3.I, Figs. 3.4-3.9).
+
+Drum axis along y (the drum frame), diameter D, length L, closed by two end plates that turn
+with the mantle (normal force along y plus friction, Eq. 3.3). Filled at rest from a cubic
+lattice and settled, coloured in two horizontal layers (radial mixing) or two axial halves
+(axial mixing: y > 0 is colour 1), then turned.
+Baffles (height 2/3 R by default, geometry particles turning with the drum):
+  straight: four plates normal to the mantle along the full length;
+  curved (SPEC Decision): four helical strips on the mantle, each turning a quarter turn over
+  the drum length; the thesis inclines this drum by 20 degrees, modelled by tilting gravity in
+  the drum frame (incline_deg < 0 means: 20 for curved baffles, 0 otherwise).
+Rotation of grains (Eq. 3.5-3.7) is on by default for straight baffles, as in the thesis; with
+rotation the tangential stability limit sets a smaller default dt.
+Reports: radial entropy per axial slice and its mean vs rotations, axial concentration
+profiles, the dispersion coefficient fitted to Eq. 3.10 (9 terms) and the extrapolated
+rotations to S = 0.9, Froude number.
+"""
+import math
+
+import numpy as np
+
+from ssf_taichi.analysis import froude
+from ssf_taichi.drums import drum_model
+from ssf_taichi.io.render import View
+from ssf_taichi.material import WHEAT
+from ssf_taichi.scene import Param, Setup
+
+NAME = "drum3d"
+DESCRIPTION = "3D rotating drum (ch. 3): radial and axial mixing, no/straight/curved baffles."
+PARAMS = [
+    Param("diameter", 0.3, "m", "drum diameter", lo=0.03, hi=3.0),
+    Param("length", 0.2, "m", "drum length (axial)", lo=0.01, hi=3.0),
+    Param("fill", 0.25, "-", "fill level (used when n_particles = 0)", lo=0.01, hi=1.0),
+    Param("n_particles", 36000, "-", "number of grains (0 = from fill at packing 0.6)", lo=0, hi=2000000),
+    Param("rpm", 1.0, "rpm", "rotation speed (thesis 0.5-2)", lo=-200.0, hi=200.0),
+    Param("baffles", "none", "-", "drum internals", choices=("none", "straight", "curved")),
+    Param("baffle_height", 0.0, "m", "radial baffle height; 0 = 2/3 R", lo=0.0, hi=1.5),
+    Param("incline_deg", -1.0, "deg", "drum axis inclination; < 0 = 20 for curved, else 0", lo=-1.0, hi=45.0),
+    Param("rotation", "auto", "-", "integrate grain spins (auto: on for straight baffles)",
+          choices=("auto", "on", "off")),
+    Param("colouring", "halves", "-", "initial colours", choices=("halves", "layers")),
+    Param("view", "top", "-", "frame view", choices=("top", "end", "section")),
+    Param("settle_time", 0.6, "s", "maximum settling time", lo=0.0, hi=20.0),
+]
+DEFAULT_RUN = {"rotations": 0.25}
+
+
+def n_from_fill(D, L, eps, d, packing=0.6):
+    return int(round(packing * eps * math.pi * (D / 2) ** 2 * L / (math.pi * d ** 3 / 6)))
+
+
+def build(p, ctx):
+    D, L = p["diameter"], p["length"]
+    R = D / 2
+    rot = {"auto": p["baffles"] == "straight", "on": True, "off": False}[p["rotation"]]
+    mat = WHEAT.with_(rotation=rot)
+    n = p["n_particles"] or n_from_fill(D, L, p["fill"], mat.d_p)
+    omega = p["rpm"] * 2 * math.pi / 60
+    bh = p["baffle_height"] or 2 * R / 3
+    inc = p["incline_deg"] if p["incline_deg"] >= 0 else (20.0 if p["baffles"] == "curved" else 0.0)
+    b, (lo, hi) = drum_model(3, mat, D, n, omega, baffle=p["baffles"], baffle_height=bh, L=L,
+                             incline_deg=inc, colouring=p["colouring"], seed=ctx.seed,
+                             settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt)
+    b.info["title"] = f"drum3d {p['baffles']} baffles"
+    model = b.finalize(lo, hi)
+    d = mat.d_p
+    analysis = {}
+    n_slices = max(2, min(20, int(round(L / (4 * d)))))
+    analysis["entropy"] = {"cell_size": max(2 * d, R / 5), "n_slices": n_slices,
+                           "axis_range": (-L / 2, L / 2)}
+    if p["colouring"] == "halves":
+        analysis["entropy"] = None
+        analysis["axial"] = {"length": L, "n_slices": 10}
+    if p["view"] == "top":
+        view = View(2, (-R, -L / 2), (R, L / 2), width_px=480)
+        project = lambda x: np.ascontiguousarray(x[:, [0, 1]]) if len(x) else np.zeros((0, 2))
+        overlay = [("rect", -R, -L / 2, R, L / 2)]
+    elif p["view"] == "end":
+        view = View(3, lo, hi, width_px=480, mode="spheres")
+        project, overlay = None, [("circle", 0.0, 0.0, R)]
+    else:
+        view = View(3, lo, hi, width_px=480, mode="section", y_section=0.0)
+        project, overlay = None, [("circle", 0.0, 0.0, R)]
+    return Setup(model=model, view=view, omega=omega, analysis=analysis, project=project,
+                 overlay=overlay, results={"froude": froude(omega, R)},
+                 parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
+                                "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
+                                "incline_rad": math.radians(inc), "n_particles": n,
+                                "rotation": rot})

@@ -1,0 +1,482 @@
+"""Contact laws and their time integration against analytic values (SPEC section 1).
+
+Tier 1 of the suite: the pure `@ti.func` laws on scalars, then two-particle and particle-wall
+collisions on tiny systems without gravity, compared with the analytic spring-dashpot
+restitution e = exp(-eta t_n / 2 m_eff) and contact time t_n = pi / sqrt(k/m_eff - (eta/2m_eff)^2)
+(m_eff = m/2 for a wheat pair, m against a wall), for both velocity estimates. Then friction
+(Coulomb and viscous branches), the clamped normal law, and the time-step guards.
+
+Measuring a collision: each system holds several independent collisions (pairs far apart, or
+grains far apart above one wall) whose initial gap is v0 dt (3 + phase): the contact starts at
+the same fraction `phase` of a step for every dt, so the convergence study compares like with
+like. The contact time comes from the zero crossings of the overlap, linearly interpolated
+between steps; the restitution from the normal relative velocity after separation.
+
+Finding recorded here (not a code bug): the unclamped dashpot force jumps from -eta v_out to 0
+when the overlap changes sign, so whether the last in-contact step falls just before or after
+the crossing changes the exit speed by about eta dt / m_eff (4.4 % for a pair, 2.3 % at a wall
+at the default dt). The realised restitution is therefore first order in dt in the worst phase
+for *both* estimates; 'predicted' is second order only away from that phase.
+"""
+
+import math
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from ssf_taichi.contact import normal_force, spin_velocity, tangential_force, torque
+from ssf_taichi.errors import SSFInputError
+from ssf_taichi.material import (WHEAT, choose_dt, contact_time, restitution,
+                                 time_step_limits)
+from ssf_taichi.model import GRAVITY, ModelBuilder
+from ssf_taichi.walls import Plane
+
+pytestmark = pytest.mark.usefixtures("ti_cpu")
+
+V0 = 0.1                       # m/s, approach speed (normal relative velocity)
+PHASES = (0.1, 0.3, 0.5, 0.7, 0.9)  # fraction of a step at which each contact starts
+K, ETA, M = WHEAT.k_n, WHEAT.eta_n, WHEAT.mass
+
+
+def _unit(v):
+    v = np.asarray(v, float)
+    return v / np.linalg.norm(v)
+
+
+def _perp(u):
+    """A unit vector perpendicular to u (2D or 3D)."""
+    if len(u) == 2:
+        return np.array([-u[1], u[0]])
+    return _unit(np.cross(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.cross(u, [1.0, 0.0, 0.0]))
+
+
+def _crossings(delta: np.ndarray, dt: float) -> float:
+    """Contact duration (s) from overlaps delta[k] at t = (k + 1) dt: interpolated zero crossings."""
+    pos = np.flatnonzero(delta > 0)
+    assert len(pos) > 5, "no contact happened"
+    a, b = pos[0], pos[-1]
+    assert a > 0 and b + 1 < len(delta), "contact not fully resolved in the recorded window"
+    assert np.all(delta[a:b + 1] > 0), "contact broke off and restarted"
+    t_in = (a + 1) * dt - dt * delta[a] / (delta[a] - delta[a - 1])
+    t_out = (b + 1) * dt + dt * delta[b] / (delta[b] - delta[b + 1])
+    return t_out - t_in
+
+
+def _step_and_record(sim, n_steps, overlap_fn):
+    out = []
+    for _ in range(n_steps):
+        sim.advance(1, check=False)
+        out.append(overlap_fn(sim.x.to_numpy()))
+    return np.array(out)
+
+
+def run_pairs(dim, mat, dt, phases=PHASES, direction=None, masses=None):
+    """Head-on collisions of len(phases) independent grain pairs, no gravity.
+
+    Returns (e, t_n) arrays (one entry per pair) and the Simulation's dt."""
+    from ssf_taichi.engine import Simulation
+    u = _unit(direction if direction is not None else ([0.6, 0.8] if dim == 2 else [1, 1, 1]))
+    p = _perp(u)
+    d = mat.d_p
+    x, v, m = [], [], []
+    for k, ph in enumerate(phases):
+        g = V0 * dt * (3 + ph)
+        c = 4 * d * k * p
+        x += [c - (0.5 * d + 0.5 * g) * u, c + (0.5 * d + 0.5 * g) * u]
+        v += [0.5 * V0 * u, -0.5 * V0 * u]
+        m += list(masses) if masses is not None else [mat.mass, mat.mass]
+    b = ModelBuilder(dim, mat, gravity=0.0)
+    b.add_grains(np.array(x), v=np.array(v), mass=np.array(m))
+    sim = Simulation(b.finalize(), dt=dt)
+    m_eff = m[0] * m[1] / (m[0] + m[1])
+    t_n = contact_time(mat.k_n, mat.eta_n, m_eff)
+    n_steps = int(1.2 * t_n / dt) + 8
+
+    def overlaps(xa):
+        return d - np.linalg.norm(xa[0::2] - xa[1::2], axis=1)
+
+    delta = _step_and_record(sim, n_steps, overlaps)
+    va = sim.v.to_numpy()
+    e = -((va[0::2] - va[1::2]) @ u) / V0
+    tn = np.array([_crossings(delta[:, k], sim.dt) for k in range(len(phases))])
+    return e, tn, sim.dt
+
+
+def run_wall(dim, mat, dt, phases=PHASES, normal=None):
+    """Grains flying at V0 into a Plane (its normal `normal`), no gravity. Returns (e, t_n, dt)."""
+    from ssf_taichi.engine import Simulation
+    n = _unit(normal if normal is not None else ([0.0, 1.0] if dim == 2 else [1, 2, 2]))
+    p = _perp(n)
+    r = mat.radius
+    x, v = [], []
+    for k, ph in enumerate(phases):
+        g = V0 * dt * (3 + ph)
+        x.append(4 * mat.d_p * k * p + (r + g) * n)
+        v.append(-V0 * n)
+    b = ModelBuilder(dim, mat, gravity=0.0)
+    b.add_grains(np.array(x), v=np.array(v))
+    b.add_wall(Plane((0.0,) * dim, n, name="floor"))
+    sim = Simulation(b.finalize(), dt=dt)
+    t_n = contact_time(mat.k_n, mat.eta_n, mat.mass)
+    n_steps = int(1.2 * t_n / dt) + 8
+    delta = _step_and_record(sim, n_steps, lambda xa: r - xa[:len(phases)] @ n)
+    e = (sim.v.to_numpy()[:len(phases)] @ n) / V0
+    tn = np.array([_crossings(delta[:, k], sim.dt) for k in range(len(phases))])
+    return e, tn, sim.dt
+
+
+# ------------------------------------------------------------------ pure laws (no fields)
+
+@ti.kernel
+def _normal_both(delta: ti.f64, vn: ti.f64, k: ti.f64, eta: ti.f64) -> ti.types.vector(2, ti.f64):
+    return ti.Vector([normal_force(delta, vn, k, eta, False), normal_force(delta, vn, k, eta, True)])
+
+
+@ti.kernel
+def _tangential3(vt: ti.types.vector(3, ti.f64), fn: ti.f64, mu: ti.f64,
+                 gamma: ti.f64) -> ti.types.vector(4, ti.f64):
+    f, visc = tangential_force(vt, fn, mu, gamma)
+    return ti.Vector([f[0], f[1], f[2], ti.cast(visc, ti.f64)])
+
+
+@ti.kernel
+def _tangential2(vt: ti.types.vector(2, ti.f64), fn: ti.f64, mu: ti.f64,
+                 gamma: ti.f64) -> ti.types.vector(3, ti.f64):
+    f, visc = tangential_force(vt, fn, mu, gamma)
+    return ti.Vector([f[0], f[1], ti.cast(visc, ti.f64)])
+
+
+@ti.kernel
+def _spin_torque2(w: ti.f64, r: ti.types.vector(2, ti.f64),
+                  f: ti.types.vector(2, ti.f64)) -> ti.types.vector(3, ti.f64):
+    sv = spin_velocity(ti.Vector([w]), r)
+    tq = torque(r, f)
+    return ti.Vector([sv[0], sv[1], tq[0]])
+
+
+@ti.kernel
+def _spin_torque3(w: ti.types.vector(3, ti.f64), r: ti.types.vector(3, ti.f64),
+                  f: ti.types.vector(3, ti.f64)) -> ti.types.vector(6, ti.f64):
+    sv = spin_velocity(w, r)
+    tq = torque(r, f)
+    return ti.Vector([sv[0], sv[1], sv[2], tq[0], tq[1], tq[2]])
+
+
+def test_normal_force_law_values_and_clamp():
+    # compression, approaching: spring + dashpot both repulsive
+    f, fc = _normal_both(1e-4, -0.1, K, ETA)
+    assert f == pytest.approx(K * 1e-4 + ETA * 0.1, rel=1e-14)
+    assert fc == pytest.approx(f, rel=1e-14)
+    # separating fast at small overlap: the unclamped law pulls (negative), the clamped one is 0
+    f, fc = _normal_both(1e-6, 0.1, K, ETA)
+    assert f == pytest.approx(K * 1e-6 - ETA * 0.1, rel=1e-14) and f < 0
+    assert fc == 0.0
+    # separating slowly: both equal and positive
+    f, fc = _normal_both(1e-4, 0.01, K, ETA)
+    assert f == pytest.approx(K * 1e-4 - ETA * 0.01, rel=1e-14) and f > 0 and fc == f
+
+
+def test_tangential_force_branch_selection_3d():
+    vt = np.array([3e-4, -4e-4, 0.0])            # |vt| = 5e-4 m/s
+    fn, mu, gamma = 1e-3, 0.5, 1.0                # Coulomb cap 5e-4 N
+    # viscous branch: gamma |vt| = 5e-4 * 0.5 < mu fn
+    out = _tangential3(vt, fn, mu, 0.5)
+    assert out[3] == 1.0
+    np.testing.assert_allclose(out[:3], -0.5 * vt, rtol=1e-13)
+    # Coulomb branch: gamma |vt| = 5e-4 > mu fn = 2.5e-4 (mu = 0.25): magnitude mu |fn|, along -vt
+    out = _tangential3(vt, fn, 0.25, gamma)
+    assert out[3] == 0.0
+    np.testing.assert_allclose(out[:3], -0.25 * fn * vt / np.linalg.norm(vt), rtol=1e-13)
+    # |F_n| is used: a (tensile) negative normal force caps at mu |F_n| too
+    out = _tangential3(vt, -fn, 0.25, gamma)
+    np.testing.assert_allclose(np.linalg.norm(out[:3]), 0.25 * fn, rtol=1e-13)
+    # no tangential velocity: no force, not counted as viscous
+    out = _tangential3(np.zeros(3), fn, mu, gamma)
+    assert np.all(out == 0.0)
+
+
+def test_tangential_force_2d_is_antiparallel_and_capped():
+    vt = np.array([-2e-3, 1e-3])
+    for gamma in (1e-3, 1.0, 100.0):
+        f = _tangential2(vt, 2e-3, 0.5, gamma)
+        mag = min(gamma * np.linalg.norm(vt), 0.5 * 2e-3)
+        np.testing.assert_allclose(f[:2], -mag * vt / np.linalg.norm(vt), rtol=1e-13)
+        assert f[2] == (1.0 if gamma * np.linalg.norm(vt) <= 0.5 * 2e-3 else 0.0)
+
+
+def test_spin_velocity_and_torque_conventions():
+    # 2D: w > 0 counter-clockwise in (x, z): point at +x moves +z; torque = r0 f1 - r1 f0
+    out = _spin_torque2(2.0, np.array([0.1, 0.0]), np.array([0.0, 3.0]))
+    np.testing.assert_allclose(out, [0.0, 0.2, 0.3], atol=1e-15)
+    w, r, f = np.array([0.3, -1.0, 2.0]), np.array([0.1, 0.2, -0.05]), np.array([1.0, 0.5, -2.0])
+    out = _spin_torque3(w, r, f)
+    np.testing.assert_allclose(out[:3], np.cross(w, r), rtol=1e-13)
+    np.testing.assert_allclose(out[3:], np.cross(r, f), rtol=1e-13)
+
+
+# ------------------------------------------------------------------ pair collisions
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pair_lagged_restitution_first_order(dim):
+    """'lagged': e low by < 8 % and t_n short by < 1 % at the default dt (= t_n/100), both errors
+    dropping by a factor 2.5..6 (first order: 4) at dt/4, in every phase."""
+    mat = WHEAT.with_(velocity_estimate="lagged")
+    dt = time_step_limits(mat)["dt_default"]
+    e_ref, t_ref = restitution(K, ETA, M / 2), contact_time(K, ETA, M / 2)
+    assert e_ref == pytest.approx(0.1014, abs=2e-4) and t_ref == pytest.approx(2.086e-3, rel=1e-3)
+    e1, t1, _ = run_pairs(dim, mat, dt)
+    e4, t4, _ = run_pairs(dim, mat, dt / 4)
+    err_e1, err_e4 = e1 / e_ref - 1, e4 / e_ref - 1
+    err_t1, err_t4 = t1 / t_ref - 1, t4 / t_ref - 1
+    assert np.all((err_e1 < 0) & (err_e1 > -0.08)), err_e1
+    assert np.all(np.abs(err_t1) < 0.01), err_t1
+    np.testing.assert_array_less(np.abs(err_e4), np.abs(err_e1))
+    ratio_e, ratio_t = err_e1 / err_e4, err_t1 / err_t4
+    assert np.all((ratio_e > 2.5) & (ratio_e < 6)), ratio_e
+    assert np.all((ratio_t > 2.5) & (ratio_t < 6)), ratio_t
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_pair_predicted_restitution(dim):
+    """'predicted': worst-phase e error < 6 % (the end-of-contact jump, see module doc), at most
+    one phase above 0.2 %; t_n error < 0.2 %; at dt/4 every e error at least 3x smaller and the
+    t_n error at least 8x smaller (second order)."""
+    mat = WHEAT.with_(velocity_estimate="predicted")
+    dt = time_step_limits(mat)["dt_default"]
+    e_ref, t_ref = restitution(K, ETA, M / 2), contact_time(K, ETA, M / 2)
+    e1, t1, _ = run_pairs(dim, mat, dt)
+    e4, t4, _ = run_pairs(dim, mat, dt / 4)
+    err_e1, err_e4 = np.abs(e1 / e_ref - 1), np.abs(e4 / e_ref - 1)
+    err_t1, err_t4 = np.abs(t1 / t_ref - 1), np.abs(t4 / t_ref - 1)
+    assert np.all(err_e1 < 0.06), err_e1
+    assert np.sum(err_e1 > 2e-3) <= 1, err_e1
+    assert np.all(err_t1 < 2e-3), err_t1
+    assert np.all(err_e4 < err_e1 / 3), (err_e1, err_e4)
+    assert np.all(err_t4 < err_t1 / 8), (err_t1, err_t4)
+
+
+def test_pair_unequal_masses_uses_reduced_mass():
+    """Masses m and 3m: m_eff = 3m/4, so e and t_n differ from the equal-mass pair; default dt,
+    'predicted', tolerance 5 % on e and 0.5 % on t_n."""
+    mat = WHEAT
+    m_eff = 0.75 * M
+    e, tn, dt = run_pairs(2, mat, time_step_limits(mat)["dt_default"], phases=(0.2, 0.4),
+                          masses=(M, 3 * M))
+    np.testing.assert_allclose(e, restitution(K, ETA, m_eff), rtol=0.05)
+    np.testing.assert_allclose(tn, contact_time(K, ETA, m_eff), rtol=5e-3)
+    assert restitution(K, ETA, m_eff) > 1.5 * restitution(K, ETA, M / 2)
+
+
+# ------------------------------------------------------------------ wall collisions
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+def test_wall_restitution_and_contact_time(dim, estimate):
+    """Wall (m_eff = m): e_wall ~ 0.24, t_n_wall ~ 2.6e-3 s. Default dt: e error < 5 %, t_n error
+    < 1 %; at dt/4 every error smaller (lagged: by 2.5..6x, first order)."""
+    mat = WHEAT.with_(velocity_estimate=estimate)
+    lim = time_step_limits(mat)
+    e_ref, t_ref = lim["e_wall"], lim["t_n_wall"]
+    assert e_ref == pytest.approx(restitution(K, ETA, M)) and 0.23 < e_ref < 0.25
+    assert 2.5e-3 < t_ref < 2.7e-3
+    e1, t1, _ = run_wall(dim, mat, lim["dt_default"])
+    e4, t4, _ = run_wall(dim, mat, lim["dt_default"] / 4)
+    err_e1, err_e4 = np.abs(e1 / e_ref - 1), np.abs(e4 / e_ref - 1)
+    err_t1, err_t4 = np.abs(t1 / t_ref - 1), np.abs(t4 / t_ref - 1)
+    assert np.all(err_e1 < 0.05), err_e1
+    assert np.all(err_t1 < 0.01), err_t1
+    assert np.all(err_e4 < err_e1), (err_e1, err_e4)
+    assert np.all(err_t4 < err_t1), (err_t1, err_t4)
+    if estimate == "lagged":
+        assert np.all((err_e1 / err_e4 > 2.5) & (err_e1 / err_e4 < 6)), err_e1 / err_e4
+
+
+# ------------------------------------------------------------------ clamped normal law
+
+def _clamped_reference(m_eff):
+    """Exit/entry speed of the clamped law: the grains leave when k delta + eta d(delta)/dt = 0."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(_t, y):
+        return [y[1], -max(K * y[0] + ETA * y[1], 0.0) / m_eff]
+
+    def zero_force(_t, y):
+        return K * y[0] + ETA * y[1]
+    zero_force.terminal, zero_force.direction = True, -1
+    sol = solve_ivp(rhs, (0, 0.02), [0.0, 1.0], events=zero_force, rtol=1e-11, atol=1e-14,
+                    max_step=1e-6)
+    return -sol.y_events[0][0][1]
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_clamped_normal_force_restitution(dim):
+    """Clamped: e about 0.25 (pair) and 0.35 (wall), above the unclamped 0.10 / 0.24; against an
+    ODE reference of the clamped law within 3 % at the default dt."""
+    mat = WHEAT.with_(clamp_normal=True)
+    dt = time_step_limits(mat)["dt_default"]
+    e_pair = run_pairs(dim, mat, dt, phases=(0.3, 0.8))[0]
+    e_wall = run_wall(dim, mat, dt, phases=(0.3, 0.8))[0]
+    ref_pair, ref_wall = _clamped_reference(M / 2), _clamped_reference(M)
+    assert 0.22 < ref_pair < 0.28 and 0.32 < ref_wall < 0.38
+    assert np.all((e_pair > 0.2) & (e_pair < 0.3)), e_pair
+    assert np.all((e_wall > 0.3) & (e_wall < 0.4)), e_wall
+    assert np.all(e_pair > restitution(K, ETA, M / 2) + 0.1)
+    assert np.all(e_wall > restitution(K, ETA, M) + 0.08)
+    np.testing.assert_allclose(e_pair, ref_pair, rtol=0.03)
+    np.testing.assert_allclose(e_wall, ref_wall, rtol=0.03)
+
+
+# ------------------------------------------------------------------ friction on a floor
+
+def _grain_on_floor(dim, mat, v_t, dt=None, w=None):
+    """One grain resting on a floor (z = 0) at its equilibrium overlap m g / k, tangential
+    velocity v_t (horizontal), gravity on."""
+    from ssf_taichi.engine import Simulation
+    deq = mat.mass * GRAVITY / mat.k_n
+    x = np.zeros(dim)
+    x[-1] = mat.radius - deq
+    v = np.zeros(dim)
+    v[:-1] = v_t
+    b = ModelBuilder(dim, mat)
+    b.add_grains(x[None], v=v[None], w=None if w is None else np.asarray(w)[None])
+    normal = np.zeros(dim)
+    normal[-1] = 1.0
+    b.add_wall(Plane((0.0,) * dim, normal, name="floor"))
+    lo = -0.05 * np.ones(dim)
+    lo[-1] = -0.01
+    return Simulation(b.finalize(lo, 0.05 * np.ones(dim)), dt=dt)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_sliding_grain_coulomb_deceleration(dim):
+    """gamma |v| >> mu F_n: Coulomb branch, v(t) = v0 - mu_pw g t (within 0.2 % of v0) along the
+    initial direction, then at rest (|v| < 1e-6 m/s) after the stopping time."""
+    mat = WHEAT.with_(mu_pw=0.5)
+    v0 = 0.05
+    direction = np.array([1.0]) if dim == 2 else _unit([1.0, 1.0])
+    sim = _grain_on_floor(dim, mat, v0 * direction)
+    a = mat.mu_pw * GRAVITY
+    t_stop = v0 / a
+    for frac in (0.25, 0.5, 0.75):
+        sim.advance(int(round(frac * t_stop / sim.dt)) - sim.step_count)
+        vh = sim.v.to_numpy()[0, :-1]
+        expected = v0 - a * (sim.t - 0.5 * sim.dt)   # leap-frog v lives at t - dt/2
+        assert np.linalg.norm(vh) == pytest.approx(expected, abs=2e-3 * v0)
+        np.testing.assert_allclose(vh / np.linalg.norm(vh), direction, atol=1e-9)
+        diag = sim.check()
+        assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 0
+    sim.advance(int(0.5 * t_stop / sim.dt) + 100)
+    assert np.linalg.norm(sim.v.to_numpy()[0, :-1]) < 1e-6
+
+
+@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+def test_slow_grain_viscous_branch(estimate):
+    """|v| = 1e-5 m/s: gamma |v| < mu F_n, viscous branch: the first step removes exactly
+    gamma_pw v0 dt / m (explicit viscous force gamma v), then the slip keeps decaying."""
+    mat = WHEAT.with_(velocity_estimate=estimate)
+    v0 = 1e-5
+    assert mat.gamma_pw * v0 < mat.mu_pw * M * GRAVITY
+    sim = _grain_on_floor(2, mat, [v0])
+    diag = sim.check()
+    assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 1
+    sim.advance(1, check=False)
+    v1 = sim.v.to_numpy()[0, 0]
+    assert v1 == pytest.approx(v0 * (1 - mat.gamma_pw * sim.dt / M), rel=1e-9)
+    sim.advance(200, check=False)
+    assert abs(sim.v.to_numpy()[0, 0]) < 1e-3 * v0
+
+
+# ------------------------------------------------------------------ time-step guards
+
+def test_user_dt_above_limit_is_refused_with_range():
+    lim = time_step_limits(WHEAT)
+    with pytest.raises(SSFInputError) as ei:
+        choose_dt(WHEAT, 2 * lim["dt_limit"])
+    msg = str(ei.value)
+    assert "dt" in msg and "Allowed range" in msg and f"{lim['dt_limit']:.4g}" in msg
+    for bad in (0.0, -1e-5):
+        with pytest.raises(SSFInputError, match="dt must be > 0"):
+            choose_dt(WHEAT, bad)
+    # accepted: at the limit, and above it with unsafe
+    assert choose_dt(WHEAT, lim["dt_limit"])[0] == lim["dt_limit"]
+    assert choose_dt(WHEAT, 2 * lim["dt_limit"], unsafe=True)[0] == 2 * lim["dt_limit"]
+    assert choose_dt(WHEAT, None)[0] == lim["dt_default"]
+
+
+def test_simulation_refuses_unsafe_dt():
+    from ssf_taichi.engine import Simulation
+    b = ModelBuilder(2, WHEAT)
+    b.add_grains([[0.0, 0.0]])
+    model = b.finalize()
+    with pytest.raises(SSFInputError, match="dt = "):
+        Simulation(model, dt=1e-3)
+
+
+def test_default_dt_respects_contact_and_tangential_limits():
+    """Default dt <= t_n/100 and (lagged) lambda dt <= 1 for every contact kind, with
+    lambda computed here from first principles: gamma (sum 1/m + sum R^2/I)."""
+    for rotation in (False, True):
+        mat = WHEAT.with_(rotation=rotation)
+        lim = time_step_limits(mat)
+        dt = lim["dt_default"]
+        spin = 2.5 / M if rotation else 0.0     # R^2 / I = 1 / (0.4 m)
+        lam_pair = mat.gamma_pp * 2 * (1 / M + spin)
+        lam_wall = mat.gamma_pw * (1 / M + spin)
+        assert dt <= min(lim["t_n_pair"], lim["t_n_wall"]) / 100 * (1 + 1e-12)
+        assert lam_pair * dt <= 1 + 1e-12 and lam_wall * dt <= 1 + 1e-12
+        assert lim["dt_limit"] * max(lam_pair, lam_wall) <= 2 + 1e-12
+    assert time_step_limits(WHEAT.with_(rotation=True))["dt_default"] < time_step_limits(WHEAT)["dt_default"] / 2
+
+
+def _slip_decay(mat, dt=None, steps=400):
+    """Ratio |slip(end)| / slip0 of a grain on a floor given a slow (viscous-branch) slip."""
+    u0 = 1e-5
+    sim = _grain_on_floor(2, mat, [u0], dt=dt)
+    sim.advance(steps, check=False)
+    u = sim.v.to_numpy()[0, 0]
+    if mat.rotation:
+        u += sim.w.to_numpy()[0, 0] * mat.radius   # contact-point velocity: v + w x (-r n)
+    return abs(u) / u0
+
+
+@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+def test_viscous_friction_stable_at_default_dt_with_rotation(estimate):
+    """With rotation the default dt must keep the explicit viscous tangential term stable: a
+    small slip at a wall contact decays (SPEC: detect or avoid, do not chatter).
+
+    BUG (fails for 'predicted', the default estimate): the predicted velocity
+    v* = v + a dt/2 changes the explicit step to u' = u - h u*, u*' = u' - h u*/2 (h = lambda dt),
+    whose characteristic polynomial z^2 - (1 - 1.5 h) z - 0.5 h has the root z = -1 at h = 1:
+    stable only for lambda dt < 1, not 2. material.time_step_limits uses 2/lambda for both
+    estimates, and the default (SAFETY_TANGENTIAL = 0.5) lands exactly on lambda dt = 1 at a
+    wall with rotation, where the slip chatters at +-u0/3 for ever."""
+    mat = WHEAT.with_(rotation=True, velocity_estimate=estimate)
+    assert _slip_decay(mat) < 1e-3
+
+
+@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+def test_viscous_friction_stable_at_accepted_user_dt(estimate):
+    """A user dt accepted without --unsafe (0.95 x dt_limit) must not make friction chatter.
+
+    BUG (fails for 'predicted'): see above; at lambda dt = 1.9 the predicted scheme is unstable,
+    the slip grows ~40x until the Coulomb cap holds it and it chatters silently."""
+    mat = WHEAT.with_(velocity_estimate=estimate)
+    dt = 0.95 * time_step_limits(mat)["dt_limit"]
+    assert choose_dt(mat, dt)[0] == dt
+    assert _slip_decay(mat, dt=dt) < 1e-3
+
+
+# ------------------------------------------------------------------ initial-state refusal
+
+def test_overlapping_initial_grains_are_refused():
+    d = WHEAT.d_p
+    b = ModelBuilder(3, WHEAT)
+    b.add_grains([[0.0, 0.0, 0.0], [5 * d, 0.0, 0.0], [5.5 * d, 0.0, 0.0]])
+    with pytest.raises(SSFInputError, match=r"particles 1 and 2") as ei:
+        b.finalize()
+    assert "overlap" in str(ei.value)
+    # a settled-bed overlap (5 % of the contact distance) is accepted
+    b = ModelBuilder(3, WHEAT)
+    b.add_grains([[0.0, 0.0, 0.0], [0.95 * d, 0.0, 0.0]])
+    assert b.finalize().n_grains == 2
