@@ -38,7 +38,7 @@ class ContactSet:
 
     @ti.kernel
     def _build(self, t: ti.f64):
-        sim = ti.static(self.sim)
+        sim = self.sim  # a data-oriented object: ti.static() refuses it
         self.n_pairs[None] = 0
         self.n_walls[None] = 0
         for i in range(sim.n):
@@ -64,7 +64,7 @@ class ContactSet:
                 q = ti.atomic_add(self.n_walls[None], 1)
                 if q < self.cap_walls:
                     self.wall_i[q] = i
-                    self.wall_k[q] = ti.static(len(sim.model.walls))
+                    self.wall_k[q] = self.n_kinds - 1  # geometry particles
             for w in ti.static(range(len(sim.model.walls))):
                 gap, _n, _v = sim.model.walls[w].query(xi, t)
                 if gap < ri:

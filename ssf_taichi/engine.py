@@ -48,7 +48,10 @@ class Simulation:
         self.unsafe = unsafe
         self.rotation = bool(mat.rotation)
         self.spin_n = 1 if d == 2 else 3
-        self.predicted = mat.velocity_estimate == "predicted"
+        # v_est: predicted v(t) for the normal dashpot; the tangential (stiff) term uses it only
+        # with 'predicted_all', whose stability region is smaller (see material.py)
+        self.predicted = mat.velocity_estimate in ("predicted", "predicted_all")
+        self.predict_tangential = mat.velocity_estimate == "predicted_all"
         self.check_every = int(check_every)
         self.overlap_limit = float(overlap_limit)
         arch = runtime.current()["arch"]
@@ -66,7 +69,7 @@ class Simulation:
         if self.rotation:
             mk = lambda: ti.Vector.field(self.spin_n, real, N)  # 2D spin is a 1-vector
             self.w, self.tq = mk(), mk()
-            self.w_est = mk() if self.predicted else None
+            self.w_est = mk() if self.predict_tangential else None
             self.inv_inertia = ti.field(real, N)
         if self.ng:
             self.geom_ref = ti.Vector.field(d, real, self.ng)
@@ -119,7 +122,7 @@ class Simulation:
             w[:n] = model.w.reshape(n, self.spin_n)
             self.w.from_numpy(w)
             self.tq.fill(0)
-            if self.predicted:
+            if self.predict_tangential:
                 self.w_est.from_numpy(w)
             ii = np.ones(max(n, 1))
             ii[:n] = 1.0 / (0.4 * model.mass * model.radius ** 2)
@@ -144,28 +147,36 @@ class Simulation:
 
     # -- device functions -----------------------------------------------------------------
     @ti.func
-    def _vel(self, i):
+    def _vel_n(self, i):
+        """Grain velocity used by the normal dashpot."""
         v = self.v[i]
         if ti.static(self.predicted):
-            if i < self.n:
-                v = self.v_est[i]
+            v = self.v_est[i]
+        return v
+
+    @ti.func
+    def _vel_t(self, i):
+        """Grain velocity used by the tangential law."""
+        v = self.v[i]
+        if ti.static(self.predict_tangential):
+            v = self.v_est[i]
         return v
 
     @ti.func
     def _spin(self, i):
         w = self.w[i]
-        if ti.static(self.predicted):
+        if ti.static(self.predict_tangential):
             w = self.w_est[i]
         return w
 
     @ti.func
-    def _law(self, delta, n, vrel, mu, gamma):
+    def _law(self, delta, n, vrel_n, vrel_t, mu, gamma):
         """Force (N) on i from one contact with overlap delta, normal n (towards i), relative
-        contact-point velocity vrel; also 1 if the tangential force is in its viscous branch,
-        and 1 if there is a tangential velocity at all."""
-        vn = vrel.dot(n)
+        contact-point velocities for the normal (vrel_n) and tangential (vrel_t) terms; also 1
+        if the tangential force is in its viscous branch, and 1 if there is tangential motion."""
+        vn = vrel_n.dot(n)
         fn = normal_force(delta, vn, self.material.k_n, self.material.eta_n, ti.static(self.material.clamp_normal))
-        vt = vrel - vn * n
+        vt = vrel_t - vrel_t.dot(n) * n
         ft, visc = tangential_force(vt, fn, mu, gamma)
         has_t = 0
         if vt.norm_sqr() > 0:
@@ -180,7 +191,8 @@ class Simulation:
         tq[j]; only valid in a serial loop (the fused small-N kernel)."""
         xi = self.x[i]
         ri = self.radius[i]
-        vi = self._vel(i)
+        vi_n = self._vel_n(i)
+        vi_t = self._vel_t(i)
         fi = ti.Vector(self.model.gravity, dt=self.real) / self.inv_mass[i]
         tqi = ti.Vector.zero(self.real, self.spin_n)
         wi = ti.Vector.zero(self.real, self.spin_n)
@@ -203,18 +215,20 @@ class Simulation:
                         delta = rs - dist
                         mu = self.material.mu_pp
                         gamma = self.material.gamma_pp
-                        vj = self.v[j]
+                        vj_n = self.v[j]
+                        vj_t = vj_n
                         if j >= self.n:
                             mu = self.material.mu_pw
                             gamma = self.material.gamma_pw
                         else:
-                            vj = self._vel(j)
-                        vrel = vi - vj
+                            vj_n = self._vel_n(j)
+                            vj_t = self._vel_t(j)
+                        vrel_t = vi_t - vj_t
                         if ti.static(self.rotation):
-                            vrel += spin_velocity(wi, -ri * n)
+                            vrel_t += spin_velocity(wi, -ri * n)
                             if j < self.n:
-                                vrel -= spin_velocity(self._spin(j), self.radius[j] * n)
-                        fc, ft, visc, has_t = self._law(delta, n, vrel, mu, gamma)
+                                vrel_t -= spin_velocity(self._spin(j), self.radius[j] * n)
+                        fc, ft, visc, has_t = self._law(delta, n, vi_n - vj_n, vrel_t, mu, gamma)
                         fi += fc
                         if ti.static(self.rotation):
                             tqi += torque(-ri * n, ft)
@@ -231,10 +245,11 @@ class Simulation:
             gap, n, vw = wall.query(xi, t)
             delta = ri - gap
             if delta > 0:
-                vrel = vi - vw
+                vrel_t = vi_t - vw
                 if ti.static(self.rotation):
-                    vrel += spin_velocity(wi, -ri * n)
-                fc, ft, visc, has_t = self._law(delta, n, vrel, self.material.mu_pw, self.material.gamma_pw)
+                    vrel_t += spin_velocity(wi, -ri * n)
+                fc, ft, visc, has_t = self._law(delta, n, vi_n - vw, vrel_t, self.material.mu_pw,
+                                                self.material.gamma_pw)
                 fi += fc
                 if ti.static(self.rotation):
                     tqi += torque(-ri * n, ft)
@@ -306,7 +321,7 @@ class Simulation:
                 al = self.tq[i] * self.inv_inertia[i]
                 wn = self.w[i] + al * dt
                 self.w[i] = wn
-                if ti.static(self.predicted):
+                if ti.static(self.predict_tangential):
                     self.w_est[i] = wn + 0.5 * dt * al
 
     @ti.func
@@ -493,7 +508,7 @@ class Simulation:
             wa = self.w.to_numpy()
             wa[:self.n] = np.asarray(w).reshape(self.n, self.spin_n)
             self.w.from_numpy(wa)
-            if self.predicted:
+            if self.predict_tangential:
                 self.w_est.from_numpy(wa)
 
     def nbytes(self) -> int:

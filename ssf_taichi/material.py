@@ -48,8 +48,8 @@ class Material:
         for name in ("eta_n", "mu_pp", "gamma_pp", "mu_pw", "gamma_pw"):
             if getattr(self, name) < 0:
                 raise SSFInputError(f"{name} must be >= 0; got {getattr(self, name)}")
-        if self.velocity_estimate not in ("lagged", "predicted"):
-            raise SSFInputError("velocity_estimate must be 'lagged' or 'predicted'; "
+        if self.velocity_estimate not in ("lagged", "predicted", "predicted_all"):
+            raise SSFInputError("velocity_estimate must be 'lagged', 'predicted' or 'predicted_all'; "
                                 f"got {self.velocity_estimate!r}")
         if self.eta_n ** 2 >= 4 * self.k_n * self.mass / 2 and self.eta_n > 0:
             m_eff = self.mass / 2

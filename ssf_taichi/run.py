@@ -35,7 +35,9 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
               frames: int | None = None, movie: str = "mp4", live: bool = False,
               arch: str = "cpu", precision: str = runtime.DEFAULT_PRECISION, seed: int = 0,
               dt: float | None = None, unsafe: bool = False, progress: bool = True,
-              metrics_every_s: float | None = None, log=print) -> dict:
+              metrics_every_s: float | None = None, stop_when=None, log=print) -> dict:
+    """Run a scene; see the module docstring. `stop_when(row) -> bool` (optional) ends the run
+    early after a metrics sample (e.g. once the entropy passes a threshold)."""
     scene = load_scene(scene_name)
     params = resolve_params(scene, overrides or {})
     if rotations is not None and duration_s is not None:
@@ -58,10 +60,12 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
     t_setup = time.perf_counter()
     setup = scene.build(params, ctx)
     from .engine import Simulation
-    sim = Simulation(setup.model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
+    sim = (setup.simulation or Simulation)(setup.model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
     setup_s = time.perf_counter() - t_setup
 
     default = getattr(scene, "DEFAULT_RUN", {"duration_s": 1.0})
+    if callable(default):  # a scene whose default length depends on its parameters
+        default = default(params)
     if rotations is None and duration_s is None:
         rotations = default.get("rotations")
         duration_s = default.get("duration_s")
@@ -133,6 +137,9 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             bar.update(done)
             if done % metric_every == 0 or done % frame_every == 0 or done == n_steps:
                 sample()
+                if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):
+                    summary["stopped_early"] = True
+                    break
     except SimulationError as e:
         error = e
     except KeyboardInterrupt as e:

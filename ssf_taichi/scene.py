@@ -2,7 +2,7 @@
 
 Contract: a scene is a Python file in `scenes/` (or any path) defining
   NAME: str, DESCRIPTION: str, PARAMS: list[Param],
-  DEFAULT_RUN: dict with 'rotations' or 'duration_s',
+  DEFAULT_RUN: dict with 'rotations' or 'duration_s' (or a function of p returning one),
   build(p: dict, ctx: Context) -> Setup
 `p` holds every parameter (defaults overridden by `--set KEY=VALUE`), parsed and range-checked;
 an unknown key or bad value raises SSFInputError naming the key and what is allowed. `build`
@@ -118,6 +118,9 @@ class Setup:
     #: view), and the wall outlines to draw with it (None: the walls' own drawables)
     project: Callable | None = None
     overlay: list | None = None
+    #: optional Simulation class/factory (same arguments as Simulation), e.g.
+    #: trajectory.FrozenSimulation for a static bed or ReplaySimulation for post-processing
+    simulation: Callable | None = None
 
 
 def scene_dirs() -> list[Path]:

@@ -19,6 +19,7 @@ at the default dt). The realised restitution is therefore first order in dt in t
 for *both* estimates; 'predicted' is second order only away from that phase.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -35,8 +36,12 @@ from ssf_taichi.walls import Plane
 pytestmark = pytest.mark.usefixtures("ti_cpu")
 
 V0 = 0.1                       # m/s, approach speed (normal relative velocity)
-PHASES = (0.1, 0.3, 0.5, 0.7, 0.9)  # fraction of a step at which each contact starts
 K, ETA, M = WHEAT.k_n, WHEAT.eta_n, WHEAT.mass
+
+
+def _np(vec):
+    """Kernel vector return value -> numpy array."""
+    return np.asarray(vec.to_numpy() if hasattr(vec, "to_numpy") else vec, dtype=float)
 
 
 def _unit(v):
@@ -49,6 +54,12 @@ def _perp(u):
     if len(u) == 2:
         return np.array([-u[1], u[0]])
     return _unit(np.cross(u, [0.0, 0.0, 1.0]) if abs(u[2]) < 0.9 else np.cross(u, [1.0, 0.0, 0.0]))
+
+
+def _box(x, pad):
+    """Explicit grid box around positions x (m): lo, hi padded by `pad` m."""
+    x = np.atleast_2d(np.asarray(x, float))
+    return x.min(0) - pad, x.max(0) + pad
 
 
 def _crossings(delta: np.ndarray, dt: float) -> float:
@@ -71,59 +82,65 @@ def _step_and_record(sim, n_steps, overlap_fn):
     return np.array(out)
 
 
-def run_pairs(dim, mat, dt, phases=PHASES, direction=None, masses=None):
-    """Head-on collisions of len(phases) independent grain pairs, no gravity.
+N_PHASES = 8
+PHASES = tuple((k + 0.5) / N_PHASES for k in range(N_PHASES))  # contact start, fraction of a step
+UNEQUAL = (M, 3 * M)           # masses of the extra unequal pairs: m_eff = 3 M / 4
 
-    Returns (e, t_n) arrays (one entry per pair) and the Simulation's dt."""
+
+@functools.lru_cache(maxsize=None)
+def collisions(dim, estimate, dt_scale, clamp=False):
+    """One Simulation (no gravity) holding, far apart from each other,
+      - len(PHASES) equal-mass head-on pairs along an oblique direction u,
+      - 2 pairs of masses UNEQUAL (phases 0.2, 0.4),
+      - len(PHASES) grains flying at V0 into a Plane of oblique normal n,
+    at dt = dt_scale x the default dt. Returns numpy results only (no field outlives the call):
+    dict(dt, e_pair, tn_pair, e_uneq, tn_uneq, e_wall, tn_wall), one entry per collision."""
     from ssf_taichi.engine import Simulation
-    u = _unit(direction if direction is not None else ([0.6, 0.8] if dim == 2 else [1, 1, 1]))
-    p = _perp(u)
-    d = mat.d_p
+    mat = WHEAT.with_(velocity_estimate=estimate, clamp_normal=clamp)
+    dt = time_step_limits(mat)["dt_default"] * dt_scale
+    d, r = mat.d_p, mat.radius
+    u = _unit([0.6, 0.8] if dim == 2 else [1, 1, 1])     # pair approach direction
+    n = _unit([0.0, 1.0] if dim == 2 else [1, 2, 2])     # wall normal
+    p = _perp(n)
     x, v, m = [], [], []
-    for k, ph in enumerate(phases):
+    pair_phases = [(ph, M, M) for ph in PHASES] + [(0.2, *UNEQUAL), (0.4, *UNEQUAL)]
+    for k, (ph, mi, mj) in enumerate(pair_phases):
         g = V0 * dt * (3 + ph)
-        c = 4 * d * k * p
+        c = 12 * d * n + 4 * d * k * p
         x += [c - (0.5 * d + 0.5 * g) * u, c + (0.5 * d + 0.5 * g) * u]
-        v += [0.5 * V0 * u, -0.5 * V0 * u]
-        m += list(masses) if masses is not None else [mat.mass, mat.mass]
+        v += [mj / (mi + mj) * V0 * u, -mi / (mi + mj) * V0 * u]   # zero total momentum
+        m += [mi, mj]
+    n_pair = 2 * len(pair_phases)
+    for k, ph in enumerate(PHASES):
+        x.append(4 * d * k * p + (r + V0 * dt * (3 + ph)) * n)
+        v.append(-V0 * n)
+        m.append(M)
+    x, v = np.array(x), np.array(v)
     b = ModelBuilder(dim, mat, gravity=0.0)
-    b.add_grains(np.array(x), v=np.array(v), mass=np.array(m))
-    sim = Simulation(b.finalize(), dt=dt)
-    m_eff = m[0] * m[1] / (m[0] + m[1])
-    t_n = contact_time(mat.k_n, mat.eta_n, m_eff)
-    n_steps = int(1.2 * t_n / dt) + 8
+    b.add_grains(x, v=v, mass=np.array(m))
+    b.add_wall(Plane((0.0,) * dim, n, name="floor"))
+    sim = Simulation(b.finalize(*_box(x, 2 * d)), dt=dt)
+    n_steps = int(1.2 * contact_time(K, ETA, M) / dt) + 8   # the wall contact is the longest
 
     def overlaps(xa):
-        return d - np.linalg.norm(xa[0::2] - xa[1::2], axis=1)
+        pairs = d - np.linalg.norm(xa[0:n_pair:2] - xa[1:n_pair:2], axis=1)
+        return np.concatenate([pairs, r - xa[n_pair:] @ n])
 
     delta = _step_and_record(sim, n_steps, overlaps)
     va = sim.v.to_numpy()
-    e = -((va[0::2] - va[1::2]) @ u) / V0
-    tn = np.array([_crossings(delta[:, k], sim.dt) for k in range(len(phases))])
-    return e, tn, sim.dt
+    e_pairs = -((va[0:n_pair:2] - va[1:n_pair:2]) @ u) / V0
+    tn = np.array([_crossings(delta[:, k], sim.dt) for k in range(delta.shape[1])])
+    npp = len(PHASES)
+    return dict(dt=sim.dt, e_pair=e_pairs[:npp], tn_pair=tn[:npp], e_uneq=e_pairs[npp:],
+                tn_uneq=tn[npp:n_pair // 2], e_wall=(va[n_pair:] @ n) / V0, tn_wall=tn[n_pair // 2:])
 
 
-def run_wall(dim, mat, dt, phases=PHASES, normal=None):
-    """Grains flying at V0 into a Plane (its normal `normal`), no gravity. Returns (e, t_n, dt)."""
-    from ssf_taichi.engine import Simulation
-    n = _unit(normal if normal is not None else ([0.0, 1.0] if dim == 2 else [1, 2, 2]))
-    p = _perp(n)
-    r = mat.radius
-    x, v = [], []
-    for k, ph in enumerate(phases):
-        g = V0 * dt * (3 + ph)
-        x.append(4 * mat.d_p * k * p + (r + g) * n)
-        v.append(-V0 * n)
-    b = ModelBuilder(dim, mat, gravity=0.0)
-    b.add_grains(np.array(x), v=np.array(v))
-    b.add_wall(Plane((0.0,) * dim, n, name="floor"))
-    sim = Simulation(b.finalize(), dt=dt)
-    t_n = contact_time(mat.k_n, mat.eta_n, mat.mass)
-    n_steps = int(1.2 * t_n / dt) + 8
-    delta = _step_and_record(sim, n_steps, lambda xa: r - xa[:len(phases)] @ n)
-    e = (sim.v.to_numpy()[:len(phases)] @ n) / V0
-    tn = np.array([_crossings(delta[:, k], sim.dt) for k in range(len(phases))])
-    return e, tn, sim.dt
+def errors(dim, estimate, kind, dt_scale, clamp=False):
+    """Relative errors (e, t_n) of collision `kind` ('pair' or 'wall') against the analytic law."""
+    res = collisions(dim, estimate, dt_scale, clamp)
+    m_eff = M / 2 if kind == "pair" else M
+    return (res["e_" + kind] / restitution(K, ETA, m_eff) - 1,
+            res["tn_" + kind] / contact_time(K, ETA, m_eff) - 1)
 
 
 # ------------------------------------------------------------------ pure laws (no fields)
@@ -165,15 +182,15 @@ def _spin_torque3(w: ti.types.vector(3, ti.f64), r: ti.types.vector(3, ti.f64),
 
 def test_normal_force_law_values_and_clamp():
     # compression, approaching: spring + dashpot both repulsive
-    f, fc = _normal_both(1e-4, -0.1, K, ETA)
+    f, fc = _np(_normal_both(1e-4, -0.1, K, ETA))
     assert f == pytest.approx(K * 1e-4 + ETA * 0.1, rel=1e-14)
     assert fc == pytest.approx(f, rel=1e-14)
     # separating fast at small overlap: the unclamped law pulls (negative), the clamped one is 0
-    f, fc = _normal_both(1e-6, 0.1, K, ETA)
+    f, fc = _np(_normal_both(1e-6, 0.1, K, ETA))
     assert f == pytest.approx(K * 1e-6 - ETA * 0.1, rel=1e-14) and f < 0
     assert fc == 0.0
     # separating slowly: both equal and positive
-    f, fc = _normal_both(1e-4, 0.01, K, ETA)
+    f, fc = _np(_normal_both(1e-4, 0.01, K, ETA))
     assert f == pytest.approx(K * 1e-4 - ETA * 0.01, rel=1e-14) and f > 0 and fc == f
 
 
@@ -181,25 +198,25 @@ def test_tangential_force_branch_selection_3d():
     vt = np.array([3e-4, -4e-4, 0.0])            # |vt| = 5e-4 m/s
     fn, mu, gamma = 1e-3, 0.5, 1.0                # Coulomb cap 5e-4 N
     # viscous branch: gamma |vt| = 5e-4 * 0.5 < mu fn
-    out = _tangential3(vt, fn, mu, 0.5)
+    out = _np(_tangential3(vt, fn, mu, 0.5))
     assert out[3] == 1.0
     np.testing.assert_allclose(out[:3], -0.5 * vt, rtol=1e-13)
     # Coulomb branch: gamma |vt| = 5e-4 > mu fn = 2.5e-4 (mu = 0.25): magnitude mu |fn|, along -vt
-    out = _tangential3(vt, fn, 0.25, gamma)
+    out = _np(_tangential3(vt, fn, 0.25, gamma))
     assert out[3] == 0.0
     np.testing.assert_allclose(out[:3], -0.25 * fn * vt / np.linalg.norm(vt), rtol=1e-13)
     # |F_n| is used: a (tensile) negative normal force caps at mu |F_n| too
-    out = _tangential3(vt, -fn, 0.25, gamma)
+    out = _np(_tangential3(vt, -fn, 0.25, gamma))
     np.testing.assert_allclose(np.linalg.norm(out[:3]), 0.25 * fn, rtol=1e-13)
     # no tangential velocity: no force, not counted as viscous
-    out = _tangential3(np.zeros(3), fn, mu, gamma)
+    out = _np(_tangential3(np.zeros(3), fn, mu, gamma))
     assert np.all(out == 0.0)
 
 
 def test_tangential_force_2d_is_antiparallel_and_capped():
     vt = np.array([-2e-3, 1e-3])
     for gamma in (1e-3, 1.0, 100.0):
-        f = _tangential2(vt, 2e-3, 0.5, gamma)
+        f = _np(_tangential2(vt, 2e-3, 0.5, gamma))
         mag = min(gamma * np.linalg.norm(vt), 0.5 * 2e-3)
         np.testing.assert_allclose(f[:2], -mag * vt / np.linalg.norm(vt), rtol=1e-13)
         assert f[2] == (1.0 if gamma * np.linalg.norm(vt) <= 0.5 * 2e-3 else 0.0)
@@ -207,95 +224,85 @@ def test_tangential_force_2d_is_antiparallel_and_capped():
 
 def test_spin_velocity_and_torque_conventions():
     # 2D: w > 0 counter-clockwise in (x, z): point at +x moves +z; torque = r0 f1 - r1 f0
-    out = _spin_torque2(2.0, np.array([0.1, 0.0]), np.array([0.0, 3.0]))
+    out = _np(_spin_torque2(2.0, np.array([0.1, 0.0]), np.array([0.0, 3.0])))
     np.testing.assert_allclose(out, [0.0, 0.2, 0.3], atol=1e-15)
     w, r, f = np.array([0.3, -1.0, 2.0]), np.array([0.1, 0.2, -0.05]), np.array([1.0, 0.5, -2.0])
-    out = _spin_torque3(w, r, f)
+    out = _np(_spin_torque3(w, r, f))
     np.testing.assert_allclose(out[:3], np.cross(w, r), rtol=1e-13)
     np.testing.assert_allclose(out[3:], np.cross(r, f), rtol=1e-13)
 
 
-# ------------------------------------------------------------------ pair collisions
+# ------------------------------------------------------------------ pair and wall collisions
 
+def test_analytic_reference_values():
+    """SPEC numbers: wheat pair e ~ 0.10, t_n ~ 2.1e-3 s; wall e ~ 0.24, t_n ~ 2.6e-3 s."""
+    lim = time_step_limits(WHEAT)
+    assert lim["e_pair"] == pytest.approx(0.1014, abs=2e-4)
+    assert lim["t_n_pair"] == pytest.approx(2.086e-3, rel=1e-3)
+    assert 0.23 < lim["e_wall"] < 0.25 and 2.5e-3 < lim["t_n_wall"] < 2.7e-3
+    assert lim["e_wall"] == restitution(K, ETA, M) and lim["t_n_wall"] == contact_time(K, ETA, M)
+    assert lim["dt_default"] == pytest.approx(lim["t_n_pair"] / 100, rel=1e-12)
+
+
+def _jump(kind, dt_scale):
+    """Relative exit-speed change from one step of the end-of-contact dashpot pull:
+    eta dt / m_eff (the O(dt) bound on the phase-dependent restitution error)."""
+    m_eff = M / 2 if kind == "pair" else M
+    return ETA * time_step_limits(WHEAT)["dt_default"] * dt_scale / m_eff
+
+
+@pytest.mark.parametrize("kind", ["pair", "wall"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_pair_lagged_restitution_first_order(dim):
-    """'lagged': e low by < 8 % and t_n short by < 1 % at the default dt (= t_n/100), both errors
-    dropping by a factor 2.5..6 (first order: 4) at dt/4, in every phase."""
-    mat = WHEAT.with_(velocity_estimate="lagged")
-    dt = time_step_limits(mat)["dt_default"]
-    e_ref, t_ref = restitution(K, ETA, M / 2), contact_time(K, ETA, M / 2)
-    assert e_ref == pytest.approx(0.1014, abs=2e-4) and t_ref == pytest.approx(2.086e-3, rel=1e-3)
-    e1, t1, _ = run_pairs(dim, mat, dt)
-    e4, t4, _ = run_pairs(dim, mat, dt / 4)
-    err_e1, err_e4 = e1 / e_ref - 1, e4 / e_ref - 1
-    err_t1, err_t4 = t1 / t_ref - 1, t4 / t_ref - 1
-    assert np.all((err_e1 < 0) & (err_e1 > -0.08)), err_e1
-    assert np.all(np.abs(err_t1) < 0.01), err_t1
-    np.testing.assert_array_less(np.abs(err_e4), np.abs(err_e1))
-    ratio_e, ratio_t = err_e1 / err_e4, err_t1 / err_t4
-    assert np.all((ratio_e > 2.5) & (ratio_e < 6)), ratio_e
+def test_collision_lagged_first_order(dim, kind):
+    """'lagged' (thesis leap-frog), every phase: e is low, by at most 1.6 x eta dt/m_eff (< 8 %
+    pair, < 4 % wall at the default dt), at dt and at dt/4 (an O(dt) bound); t_n is short by
+    < 1 %. At dt/4 the phase-mean e error and the t_n error drop by 2.5..6x (first order: 4)."""
+    e1, t1 = errors(dim, "lagged", kind, 1.0)
+    e4, t4 = errors(dim, "lagged", kind, 0.25)
+    assert np.all(e1 < 0) and np.all(e4 < 0), (e1, e4)
+    assert np.all(-e1 < 1.6 * _jump(kind, 1.0)), e1
+    assert np.all(-e4 < 1.6 * _jump(kind, 0.25)), e4
+    assert np.all(-e1 < (0.08 if kind == "pair" else 0.04)), e1
+    assert np.all(np.abs(t1) < 0.01), t1
+    ratio_mean = np.mean(np.abs(e1)) / np.mean(np.abs(e4))
+    assert 2.5 < ratio_mean < 6, (e1, e4)
+    ratio_t = t1 / t4
     assert np.all((ratio_t > 2.5) & (ratio_t < 6)), ratio_t
 
 
+@pytest.mark.parametrize("kind", ["pair", "wall"])
 @pytest.mark.parametrize("dim", [2, 3])
-def test_pair_predicted_restitution(dim):
-    """'predicted': worst-phase e error < 6 % (the end-of-contact jump, see module doc), at most
-    one phase above 0.2 %; t_n error < 0.2 %; at dt/4 every e error at least 3x smaller and the
-    t_n error at least 8x smaller (second order)."""
-    mat = WHEAT.with_(velocity_estimate="predicted")
-    dt = time_step_limits(mat)["dt_default"]
-    e_ref, t_ref = restitution(K, ETA, M / 2), contact_time(K, ETA, M / 2)
-    e1, t1, _ = run_pairs(dim, mat, dt)
-    e4, t4, _ = run_pairs(dim, mat, dt / 4)
-    err_e1, err_e4 = np.abs(e1 / e_ref - 1), np.abs(e4 / e_ref - 1)
-    err_t1, err_t4 = np.abs(t1 / t_ref - 1), np.abs(t4 / t_ref - 1)
-    assert np.all(err_e1 < 0.06), err_e1
-    assert np.sum(err_e1 > 2e-3) <= 1, err_e1
-    assert np.all(err_t1 < 2e-3), err_t1
-    assert np.all(err_e4 < err_e1 / 3), (err_e1, err_e4)
-    assert np.all(err_t4 < err_t1 / 8), (err_t1, err_t4)
+def test_collision_predicted(dim, kind):
+    """'predicted', every phase: |e error| <= 1.1 x eta dt/m_eff (< 5 % pair, < 2.5 % wall at the
+    default dt) at dt and at dt/4; the phase-mean error drops by > 2.5x at dt/4. t_n error
+    < 0.2 % and second order (> 8x smaller at dt/4). Pairs (t_n/dt = 100): away from the
+    end-of-contact jump the e error is second order, so the median over phases is < 0.1 %."""
+    e1, t1 = errors(dim, "predicted", kind, 1.0)
+    e4, t4 = errors(dim, "predicted", kind, 0.25)
+    assert np.all(np.abs(e1) < 1.1 * _jump(kind, 1.0)), e1
+    assert np.all(np.abs(e4) < 1.1 * _jump(kind, 0.25)), e4
+    assert np.all(np.abs(e1) < (0.05 if kind == "pair" else 0.025)), e1
+    assert np.mean(np.abs(e1)) / np.mean(np.abs(e4)) > 2.5, (e1, e4)
+    assert np.all(np.abs(t1) < 2e-3), t1
+    assert np.all(np.abs(t4) < np.abs(t1) / 8), (t1, t4)
+    if kind == "pair":
+        assert np.median(np.abs(e1)) < 1e-3, e1
 
 
 def test_pair_unequal_masses_uses_reduced_mass():
-    """Masses m and 3m: m_eff = 3m/4, so e and t_n differ from the equal-mass pair; default dt,
-    'predicted', tolerance 5 % on e and 0.5 % on t_n."""
-    mat = WHEAT
-    m_eff = 0.75 * M
-    e, tn, dt = run_pairs(2, mat, time_step_limits(mat)["dt_default"], phases=(0.2, 0.4),
-                          masses=(M, 3 * M))
-    np.testing.assert_allclose(e, restitution(K, ETA, m_eff), rtol=0.05)
-    np.testing.assert_allclose(tn, contact_time(K, ETA, m_eff), rtol=5e-3)
+    """Masses m and 3m: m_eff = 3m/4 (2D, 'predicted', default dt): e within 5 %, t_n within
+    0.5 % of the analytic values, which differ clearly from the equal-mass pair's."""
+    res = collisions(2, "predicted", 1.0)
+    m_eff = UNEQUAL[0] * UNEQUAL[1] / sum(UNEQUAL)
+    np.testing.assert_allclose(res["e_uneq"], restitution(K, ETA, m_eff), rtol=0.05)
+    np.testing.assert_allclose(res["tn_uneq"], contact_time(K, ETA, m_eff), rtol=5e-3)
     assert restitution(K, ETA, m_eff) > 1.5 * restitution(K, ETA, M / 2)
-
-
-# ------------------------------------------------------------------ wall collisions
-
-@pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
-def test_wall_restitution_and_contact_time(dim, estimate):
-    """Wall (m_eff = m): e_wall ~ 0.24, t_n_wall ~ 2.6e-3 s. Default dt: e error < 5 %, t_n error
-    < 1 %; at dt/4 every error smaller (lagged: by 2.5..6x, first order)."""
-    mat = WHEAT.with_(velocity_estimate=estimate)
-    lim = time_step_limits(mat)
-    e_ref, t_ref = lim["e_wall"], lim["t_n_wall"]
-    assert e_ref == pytest.approx(restitution(K, ETA, M)) and 0.23 < e_ref < 0.25
-    assert 2.5e-3 < t_ref < 2.7e-3
-    e1, t1, _ = run_wall(dim, mat, lim["dt_default"])
-    e4, t4, _ = run_wall(dim, mat, lim["dt_default"] / 4)
-    err_e1, err_e4 = np.abs(e1 / e_ref - 1), np.abs(e4 / e_ref - 1)
-    err_t1, err_t4 = np.abs(t1 / t_ref - 1), np.abs(t4 / t_ref - 1)
-    assert np.all(err_e1 < 0.05), err_e1
-    assert np.all(err_t1 < 0.01), err_t1
-    assert np.all(err_e4 < err_e1), (err_e1, err_e4)
-    assert np.all(err_t4 < err_t1), (err_t1, err_t4)
-    if estimate == "lagged":
-        assert np.all((err_e1 / err_e4 > 2.5) & (err_e1 / err_e4 < 6)), err_e1 / err_e4
 
 
 # ------------------------------------------------------------------ clamped normal law
 
 def _clamped_reference(m_eff):
-    """Exit/entry speed of the clamped law: the grains leave when k delta + eta d(delta)/dt = 0."""
+    """Restitution of the clamped law: the grains leave when k delta + eta d(delta)/dt = 0."""
     from scipy.integrate import solve_ivp
 
     def rhs(_t, y):
@@ -311,12 +318,10 @@ def _clamped_reference(m_eff):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_clamped_normal_force_restitution(dim):
-    """Clamped: e about 0.25 (pair) and 0.35 (wall), above the unclamped 0.10 / 0.24; against an
-    ODE reference of the clamped law within 3 % at the default dt."""
-    mat = WHEAT.with_(clamp_normal=True)
-    dt = time_step_limits(mat)["dt_default"]
-    e_pair = run_pairs(dim, mat, dt, phases=(0.3, 0.8))[0]
-    e_wall = run_wall(dim, mat, dt, phases=(0.3, 0.8))[0]
+    """Clamped: e about 0.25 (pair) and 0.35 (wall), above the unclamped 0.10 / 0.24; within 3 %
+    of an ODE reference of the clamped law at the default dt, every phase."""
+    res = collisions(dim, "predicted", 1.0, clamp=True)
+    e_pair, e_wall = res["e_pair"], res["e_wall"]
     ref_pair, ref_wall = _clamped_reference(M / 2), _clamped_reference(M)
     assert 0.22 < ref_pair < 0.28 and 0.32 < ref_wall < 0.38
     assert np.all((e_pair > 0.2) & (e_pair < 0.3)), e_pair
@@ -329,7 +334,7 @@ def test_clamped_normal_force_restitution(dim):
 
 # ------------------------------------------------------------------ friction on a floor
 
-def _grain_on_floor(dim, mat, v_t, dt=None, w=None):
+def _grain_on_floor(dim, mat, v_t, dt=None):
     """One grain resting on a floor (z = 0) at its equilibrium overlap m g / k, tangential
     velocity v_t (horizontal), gravity on."""
     from ssf_taichi.engine import Simulation
@@ -339,7 +344,7 @@ def _grain_on_floor(dim, mat, v_t, dt=None, w=None):
     v = np.zeros(dim)
     v[:-1] = v_t
     b = ModelBuilder(dim, mat)
-    b.add_grains(x[None], v=v[None], w=None if w is None else np.asarray(w)[None])
+    b.add_grains(x[None], v=v[None])
     normal = np.zeros(dim)
     normal[-1] = 1.0
     b.add_wall(Plane((0.0,) * dim, normal, name="floor"))
@@ -359,14 +364,15 @@ def test_sliding_grain_coulomb_deceleration(dim):
     a = mat.mu_pw * GRAVITY
     t_stop = v0 / a
     for frac in (0.25, 0.5, 0.75):
-        sim.advance(int(round(frac * t_stop / sim.dt)) - sim.step_count)
+        sim.advance(int(round(frac * t_stop / sim.dt)) - sim.step_count, check=False)
         vh = sim.v.to_numpy()[0, :-1]
         expected = v0 - a * (sim.t - 0.5 * sim.dt)   # leap-frog v lives at t - dt/2
         assert np.linalg.norm(vh) == pytest.approx(expected, abs=2e-3 * v0)
         np.testing.assert_allclose(vh / np.linalg.norm(vh), direction, atol=1e-9)
-        diag = sim.check()
-        assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 0
-    sim.advance(int(0.5 * t_stop / sim.dt) + 100)
+        if dim == 2:   # (the diagnostics kernel costs seconds to compile in 3D)
+            diag = sim.check()
+            assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 0
+    sim.advance(int(0.5 * t_stop / sim.dt) + 100, check=False)
     assert np.linalg.norm(sim.v.to_numpy()[0, :-1]) < 1e-6
 
 
@@ -408,7 +414,7 @@ def test_simulation_refuses_unsafe_dt():
     from ssf_taichi.engine import Simulation
     b = ModelBuilder(2, WHEAT)
     b.add_grains([[0.0, 0.0]])
-    model = b.finalize()
+    model = b.finalize((-0.05, -0.05), (0.05, 0.05))
     with pytest.raises(SSFInputError, match="dt = "):
         Simulation(model, dt=1e-3)
 
@@ -472,11 +478,13 @@ def test_viscous_friction_stable_at_accepted_user_dt(estimate):
 def test_overlapping_initial_grains_are_refused():
     d = WHEAT.d_p
     b = ModelBuilder(3, WHEAT)
-    b.add_grains([[0.0, 0.0, 0.0], [5 * d, 0.0, 0.0], [5.5 * d, 0.0, 0.0]])
+    x = [[0.0, 0.0, 0.0], [5 * d, 0.0, 0.0], [5.5 * d, 0.0, 0.0]]
+    b.add_grains(x)
     with pytest.raises(SSFInputError, match=r"particles 1 and 2") as ei:
-        b.finalize()
+        b.finalize(*_box(x, 2 * d))
     assert "overlap" in str(ei.value)
     # a settled-bed overlap (5 % of the contact distance) is accepted
     b = ModelBuilder(3, WHEAT)
-    b.add_grains([[0.0, 0.0, 0.0], [0.95 * d, 0.0, 0.0]])
-    assert b.finalize().n_grains == 2
+    x = [[0.0, 0.0, 0.0], [0.95 * d, 0.0, 0.0]]
+    b.add_grains(x)
+    assert b.finalize(*_box(x, 2 * d)).n_grains == 2

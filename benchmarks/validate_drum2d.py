@@ -1,0 +1,101 @@
+"""Validation of the 2D drum against thesis chapter 2 (Table 2.II). Not part of the test suite.
+
+Runs the ch. 2 studies and prints the simulated mixing time (rotations to entropy S >= 0.9)
+next to the thesis' values, with the top-area/volume ratio (Eq. A4) and the run time:
+  fill 0.2 / 0.33 / 0.4 at D = 0.3 m      (thesis 1.5 / 3 / 6 rotations)
+  D 0.15 / 0.3 / 1.0 m at fill 0.33       (thesis 1.5 / 3 / 10)
+  rpm 0.5 / 2 / 5 at D = 0.3, fill 0.33   (thesis: independent of rpm)
+  baffles none / small / large            (thesis: large 3 -> 1.5, small no gain)
+The thesis found mixing per rotation independent of rpm (0.5-5 rpm); the rpm study checks
+this, and the other studies then run at --rpm (default 5) to save time. Each run stops once
+S >= 0.9 has held for 0.25 rotation, or at its rotation budget.
+
+    python benchmarks/validate_drum2d.py                    # all studies (long: ~1 h+ on 2 cores)
+    python benchmarks/validate_drum2d.py --studies fill baffles --max-rotations 8
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from ssf_taichi.run import run_scene
+
+STUDIES = {
+    "fill": [("fill 0.2", {"fill": 0.2}, 1.5), ("fill 0.33", {"fill": 0.33}, 3.0),
+             ("fill 0.4", {"fill": 0.4}, 6.0)],
+    "scale": [("D 0.15 m", {"diameter": 0.15}, 1.5), ("D 0.3 m", {}, 3.0),
+              ("D 1.0 m", {"diameter": 1.0}, 10.0)],
+    "rpm": [("0.5 rpm", {"rpm": 0.5}, 3.0), ("2 rpm", {"rpm": 2.0}, 3.0), ("5 rpm", {"rpm": 5.0}, 3.0)],
+    "baffles": [("no baffles", {}, 3.0), ("small baffles", {"baffles": "small"}, 3.0),
+                ("large baffles", {"baffles": "large"}, 1.5)],
+}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--studies", nargs="*", default=list(STUDIES), choices=list(STUDIES))
+    ap.add_argument("--rpm", type=float, default=5.0)
+    ap.add_argument("--max-rotations", type=float, default=None,
+                    help="rotation budget per run (default 2 x thesis value + 1)")
+    ap.add_argument("--rpm-rotations", type=float, default=2.0,
+                    help="rotations for the rpm study (0.5 rpm is slow: 120 s per rotation)")
+    ap.add_argument("--out", default="outputs/validate_drum2d")
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    rows = []
+    done_keys = {}
+    t_all = time.perf_counter()
+    for study in a.studies:
+        for label, over, thesis in STUDIES[study]:
+            params = {"rpm": a.rpm, **over}
+            key = json.dumps(params, sort_keys=True)
+            budget = a.max_rotations or (2 * thesis + 1)
+            if study == "rpm":
+                budget = a.rpm_rotations
+            if key in done_keys and done_keys[key]["budget"] >= budget:
+                res = dict(done_keys[key], study=study, label=label)
+                rows.append(res)
+                continue
+            held = {"n": 0}
+
+            def stop(row, held=held):
+                s = row.get("entropy")
+                held["n"] = held["n"] + 1 if isinstance(s, float) and s >= 0.9 else 0
+                return held["n"] >= 25  # samples every 0.01 rotation
+
+            t0 = time.perf_counter()
+            summ = run_scene("drum2d", params, rotations=budget, frames=0, movie="none",
+                             out_dir=out / f"{study}-{label.replace(' ', '_')}", progress=False,
+                             seed=a.seed, stop_when=stop, log=lambda s: None,
+                             metrics_every_s=(60.0 / params["rpm"]) / 100)
+            res = summ["results"]
+            row = dict(study=study, label=label, budget=budget, particles=summ["particles"],
+                       rpm=params["rpm"], mixing_rotations=res.get("mixing_time_rotations"),
+                       thesis=thesis, final_entropy=res.get("final_entropy"),
+                       top_area_volume=res.get("top_area_volume_ratio_per_m"),
+                       viscous_share=res.get("viscous_share_mean"),
+                       run_s=time.perf_counter() - t0, rotations_run=summ["simulated_time_s"] * params["rpm"] / 60)
+            rows.append(row)
+            done_keys[key] = row
+            print(f"  {study:<8} {label:<14} N={row['particles']:<6} mixing "
+                  f"{row['mixing_rotations'] if row['mixing_rotations'] is not None else '>' + format(row['rotations_run'], '.2f')}"
+                  f" rot (thesis {thesis}) in {row['run_s']:.0f} s", flush=True)
+    print()
+    print(f"{'study':<8} {'case':<14} {'N':>6} {'rpm':>4} {'A/V 1/m':>8} {'mixing (rot)':>13} "
+          f"{'thesis':>7} {'S_end':>6} {'visc%':>6} {'run s':>7}")
+    for r in rows:
+        mt = f"{r['mixing_rotations']:.2f}" if r["mixing_rotations"] is not None else f">{r['rotations_run']:.2f}"
+        av = f"{r['top_area_volume']:.1f}" if r["top_area_volume"] else "-"
+        vs = f"{100 * r['viscous_share']:.0f}" if r["viscous_share"] else "-"
+        print(f"{r['study']:<8} {r['label']:<14} {r['particles']:>6} {r['rpm']:>4g} {av:>8} {mt:>13} "
+              f"{r['thesis']:>7g} {r['final_entropy'] or float('nan'):>6.3f} {vs:>6} {r['run_s']:>7.0f}")
+    print(f"total run time {time.perf_counter() - t_all:.0f} s")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.json").write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()

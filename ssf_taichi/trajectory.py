@@ -1,0 +1,231 @@
+"""Frozen beds and stored trajectories: scalar-field modules without (re)running the DEM.
+
+The thesis ran water transfer on particle positions stored at 1 s intervals ("post-processing",
+ch. 5) to study parameters fast, and fitted alpha on a static bed. Contract:
+  `FrozenSimulation(model, time_step_s=1e-3)`: a Simulation whose grains never move. Time
+      advances in steps of `time_step_s` (no DEM kernel runs), geometry follows its motion,
+      modules update on their schedule on the frozen contact set; `check()` only refreshes the
+      grid. `positions_version` changes whenever positions change, so modules may cache contacts.
+  `Trajectory(times_s (F,), x (F, N, dim), geom_x (F, G, dim) or None, radius (N,))`, with
+      `save(path)` / `Trajectory.load(path)` (npz).
+  `TrajectoryRecorder(interval_s)`: a PhysicsModule named 'trajectory' that stores the grain (and
+      geometry) positions at t = 0 and every interval_s; `trajectory()` returns them and the run
+      driver's `plots(writer)` hook writes `trajectory.npz` into the run folder.
+  `ReplaySimulation(model, trajectory, loop=False)`: a FrozenSimulation whose positions follow the
+      stored frames: at every module update the frame nearest in time is loaded (zero-order hold
+      of the contact set between frames); with loop=True the frames repeat with period
+      times[-1] - times[0] (record whole rotations, so that the last frame matches the first).
+  `replay(model, trajectory, modules, duration_s, loop=False)` runs `modules` (fresh instances,
+      other parameters) on a stored trajectory and returns the ReplaySimulation.
+Error of post-processing: contacts shorter than the frame interval are missed or stretched;
+benchmarks/postprocess_error.py measures it against the coupled run.
+"""
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from .engine import Simulation
+from .errors import SSFInputError
+from .modules.base import PhysicsModule
+
+
+@ti.data_oriented
+class FrozenSimulation(Simulation):
+    def __init__(self, model, dt: float | None = None, unsafe: bool = False,
+                 time_step_s: float = 1e-3, **kw):
+        kw.pop("fused", None)
+        if not time_step_s > 0:
+            raise SSFInputError(f"time_step_s must be > 0 s; got {time_step_s}")
+        # chunks of at most the shortest module interval (the engine schedules the first module
+        # update after the first chunk), or 1000 steps; `check` is cheap here
+        ivs = [m.interval_s for m in model.modules if m.interval_s]
+        kw.setdefault("check_every", max(1, int(round(min(ivs) / time_step_s))) if ivs else 1000)
+        super().__init__(model, dt=None, unsafe=False, fused=False, **kw)
+        self.dem_dt = self.dt
+        self.dt = float(time_step_s)   # time resolution only: no DEM step is ever taken
+        self.frozen = True
+        self.positions_version = 0
+
+    def _dem_steps(self, n: int):
+        if n > 0:
+            self.step_count += n
+
+    def check(self) -> dict:
+        self._refresh_geometry_and_grid(self.t)
+        self.last_diag = dict(step=self.step_count, kinetic_energy_J=0.0, max_overlap_rel=0.0,
+                              max_speed_m_s=0.0, tangential_contacts=0, viscous_contacts=0)
+        return self.last_diag
+
+    def warmup(self) -> float:
+        return 0.0  # no DEM kernel to compile
+
+    def set_positions(self, x, geom_x=None):
+        """Replace grain positions (N, dim) m (and geometry positions (G, dim) if given)."""
+        xa = self.x.to_numpy()
+        xa[:self.n] = np.asarray(x, float).reshape(self.n, self.dim)
+        if geom_x is not None and self.ng:
+            xa[self.n:self.n + self.ng] = geom_x
+        self.x.from_numpy(xa)
+        self.positions_version += 1
+
+
+@dataclass
+class Trajectory:
+    times_s: np.ndarray
+    x: np.ndarray
+    radius: np.ndarray
+    geom_x: np.ndarray | None = None
+
+    @property
+    def interval_s(self) -> float:
+        return float(np.median(np.diff(self.times_s))) if len(self.times_s) > 1 else 0.0
+
+    def save(self, path) -> Path:
+        path = Path(path)
+        extra = {} if self.geom_x is None else {"geom_x": self.geom_x}
+        np.savez_compressed(path, times_s=self.times_s, x=self.x, radius=self.radius, **extra)
+        return path
+
+    @classmethod
+    def load(cls, path) -> "Trajectory":
+        path = Path(path)
+        if not path.exists():
+            raise SSFInputError(f"trajectory file {str(path)!r} does not exist")
+        d = np.load(path)
+        return cls(d["times_s"], d["x"], d["radius"], d["geom_x"] if "geom_x" in d else None)
+
+    def frame_index(self, t: float, loop: bool = False) -> int:
+        if loop and len(self.times_s) > 1:
+            period = float(self.times_s[-1] - self.times_s[0])
+            t = (t - self.times_s[0]) % period + self.times_s[0]
+        k = int(np.searchsorted(self.times_s, t))
+        if k >= len(self.times_s):
+            return len(self.times_s) - 1
+        if k > 0 and t - self.times_s[k - 1] <= self.times_s[k] - t:
+            k -= 1
+        return k
+
+
+class TrajectoryRecorder(PhysicsModule):
+    name = "trajectory"
+
+    def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.npz"):
+        if not interval_s > 0:
+            raise SSFInputError(f"trajectory interval must be > 0 s; got {interval_s}")
+        self._interval = float(interval_s)
+        self.filename = filename
+        self.times, self.frames, self.geom = [], [], []
+
+    @property
+    def interval_s(self) -> float:
+        return self._interval
+
+    def build(self, sim) -> None:
+        pass  # host-side lists only
+
+    def _record(self, sim, t):
+        xa = sim.x.to_numpy()
+        self.times.append(float(t))
+        self.frames.append(xa[:sim.n].copy())
+        if sim.ng:
+            self.geom.append(xa[sim.n:sim.n + sim.ng].copy())
+
+    def initialize(self, sim) -> None:
+        self.radius = sim.radius.to_numpy()[:sim.n].copy()
+        self._record(sim, sim.t)
+        self._next = sim.t + self._interval
+
+    def update(self, sim, t, dt_module) -> None:
+        # own schedule: the engine's first call may come before t = interval
+        if t >= self._next - 1e-9 * self._interval:
+            self._record(sim, t)
+            self._next += self._interval
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(np.asarray(self.times), np.asarray(self.frames), self.radius,
+                          np.asarray(self.geom) if self.geom else None)
+
+    def summary(self, sim) -> dict:
+        return dict(frames=len(self.times), interval_s=self._interval, file=self.filename)
+
+    def nbytes(self) -> int:
+        return sum(f.nbytes for f in self.frames) + sum(g.nbytes for g in self.geom)
+
+    def plots(self, writer) -> None:
+        self.trajectory().save(writer.dir / self.filename)
+
+
+@ti.data_oriented
+class ReplaySimulation(FrozenSimulation):
+    def __init__(self, model, trajectory: Trajectory, loop: bool = False, **kw):
+        if trajectory.x.shape[1:] != model.x.shape:
+            raise SSFInputError(f"trajectory holds {trajectory.x.shape[1:]} positions; the model "
+                                f"has {model.x.shape}: record it from the same scene and parameters")
+        self.traj, self.loop = trajectory, bool(loop)
+        self._frame = None
+        super().__init__(model, **kw)
+        self._load(0.0)
+
+    def _load(self, t):
+        k = self.traj.frame_index(t, self.loop)
+        if k != self._frame:
+            g = self.traj.geom_x[k] if self.traj.geom_x is not None else None
+            self.set_positions(self.traj.x[k], g)
+            self._frame = k
+
+    def _dem_steps(self, n: int):
+        super()._dem_steps(n)
+        self._load(self.t)
+
+    @ti.kernel
+    def _grid_only(self):
+        self.grid.build(self.x, self.nt, True)
+
+    def _refresh_geometry_and_grid(self, t):
+        # geometry positions come from the stored frames, not from the motion at t
+        self._grid_only() if self.traj.geom_x is not None else super()._refresh_geometry_and_grid(t)
+
+
+def replay(model, trajectory: Trajectory, modules, duration_s: float | None = None,
+           loop: bool = False, on_sample=None, sample_every_s: float | None = None) -> ReplaySimulation:
+    """Run `modules` on a stored trajectory; `on_sample(sim)` is called every sample_every_s."""
+    m = dataclasses.replace(model, modules=list(modules))
+    sim = ReplaySimulation(m, trajectory, loop=loop)
+    end = float(trajectory.times_s[-1]) if duration_s is None else float(duration_s)
+    if not loop and end > trajectory.times_s[-1] + 1e-9:
+        raise SSFInputError(f"duration {end} s exceeds the stored trajectory ({trajectory.times_s[-1]} s); "
+                            "pass loop=True to repeat it")
+    every = sample_every_s or end
+    n_total = int(round(end / sim.dt))
+    per = max(1, int(round(every / sim.dt)))
+    done = 0
+    if on_sample:
+        on_sample(sim)
+    while done < n_total:
+        k = min(per, n_total - done)
+        sim.advance(k)
+        done += k
+        if on_sample:
+            on_sample(sim)
+    return sim
+
+
+def scene_simulation(frozen: bool = False, trajectory: str = "", loop: bool = True):
+    """Scene-edge helper: the Setup.simulation factory for a static bed (`frozen`), a replay of a
+    stored trajectory file (post-processing), or None (the coupled DEM)."""
+    if trajectory:
+        traj = Trajectory.load(trajectory)
+        return lambda model, **kw: ReplaySimulation(model, traj, loop=loop, **kw)
+    return FrozenSimulation if frozen else None
+
+
+def parse_floats(text: str, what: str) -> tuple:
+    """'0.01, 0.03' -> (0.01, 0.03); SSFInputError naming `what` otherwise."""
+    try:
+        return tuple(float(v) for v in str(text).replace(";", ",").split(",") if v.strip())
+    except ValueError:
+        raise SSFInputError(f"{what} = {text!r} must be a comma-separated list of numbers") from None
