@@ -32,7 +32,7 @@ FUSE_BELOW = 4000  # particles; below this the CPU runs fused serial step loops
 class Simulation:
     def __init__(self, model, dt: float | None = None, unsafe: bool = False,
                  fused: bool | None = None, check_every: int = 200, overlap_limit: float = 0.25,
-                 energy_limit_J: float | None = None):
+                 energy_limit_J: float | None = None, half_pairs: bool | None = None):
         self.model = model
         mat = model.material
         self.material = mat
@@ -56,6 +56,7 @@ class Simulation:
         self.overlap_limit = float(overlap_limit)
         arch = runtime.current()["arch"]
         self.fused = (self.nt < FUSE_BELOW and arch == "cpu") if fused is None else bool(fused)
+        self.half_pairs = self.fused if half_pairs is None else bool(half_pairs)
         real = runtime.real()
         self.real = real
         N, NT = max(self.n, 1), max(self.nt, 1)
@@ -290,7 +291,7 @@ class Simulation:
 
     @ti.func
     def _forces(self, t):
-        if ti.static(self.fused):
+        if ti.static(self.half_pairs):
             for i in range(self.n):
                 self.f[i] = ti.zero(self.f[i])
                 if ti.static(self.rotation):
