@@ -35,6 +35,8 @@ PARAMS = [
     Param("spacing", 1.04, "-", "initial lattice spacing / diameter", lo=1.0, hi=3.0),
 ]
 DEFAULT_RUN = {"duration_s": 0.1}
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"n_particles": 200, "settle_time": 0.1}, "duration_s": 0.01}
 
 
 def auto_width(n, d, dim, spacing):

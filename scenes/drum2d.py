@@ -29,10 +29,16 @@ PARAMS = [
     Param("baffles", "none", "-", "four straight baffles", choices=("none", "small", "large")),
     Param("baffle_length", 0.0, "m", "baffle length; 0 = 0.05 (small) / 0.10 (large)", lo=0.0, hi=1.5),
     Param("n_particles", 0, "-", "number of grains; 0 = thesis count for (diameter, fill)", lo=0, hi=200000),
+    Param("init_file", "", "-", "CSV/NPZ particle file (x, y=vertical, radius[, vx, vy][, tag]) instead of fill-and-settle"),
     Param("settle_time", 1.0, "s", "maximum settling time before rotation starts", lo=0.0, hi=20.0),
     Param("rotation", False, "-", "integrate grain spins (off in ch. 2)"),
+    Param("stiffness_scale", 1.0, "-", "k_n multiplier; eta_n scales with its square root so the "
+          "restitution stays the same, and the default dt follows t_n ~ 1/sqrt(k_n)", lo=1e-3, hi=1e6),
 ]
 DEFAULT_RUN = {"rotations": 3.0}
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"n_particles": 120, "diameter": 0.15, "baffles": "small",
+                      "baffle_length": 0.03, "settle_time": 0.2}, "duration_s": 0.02}
 
 THESIS_N = {(0.3, 0.2): 682, (0.3, 0.33): 1137, (0.3, 0.4): 1364, (0.148, 0.33): 277,
             (0.15, 0.33): 277, (1.0, 0.33): 12634}
@@ -48,22 +54,27 @@ def particle_count(D, eps, d=WHEAT.d_p):
 def build(p, ctx):
     D, eps = p["diameter"], p["fill"]
     R = D / 2
-    mat = WHEAT.with_(rotation=p["rotation"])
+    ks = p["stiffness_scale"]
+    # k_n x ks and eta_n x sqrt(ks): beta t_n, hence e = exp(-beta t_n), is unchanged
+    mat = WHEAT.with_(rotation=p["rotation"], k_n=WHEAT.k_n * ks, eta_n=WHEAT.eta_n * math.sqrt(ks))
     n = p["n_particles"] or particle_count(D, eps)
     omega = p["rpm"] * 2 * math.pi / 60
     blen = p["baffle_length"] or {"none": 0.0, "small": 0.05, "large": 0.10}[p["baffles"]]
     if blen >= R:
         raise SSFInputError(f"baffle_length = {blen} m must be < drum radius {R} m")
     b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
-                             seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt)
+                             seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt,
+                             init_file=p["init_file"] or None)
     b.info["title"] = f"drum2d D={D} m fill={eps}"
     model = b.finalize(lo, hi)
+    n = model.n_grains
     bed_area = n * math.pi * mat.d_p ** 2 / 4 / 0.82
     results = {"froude": froude(omega, R)}
     if eps < 0.5:
         results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, eps)
     return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega,
-                 analysis={"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)}},
+                 analysis={"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)}} if n else {},
                  results=results,
                  parameters_si={"diameter_m": D, "fill": eps, "omega_rad_s": omega,
-                                "baffle_length_m": blen, "n_particles": n})
+                                "baffle_length_m": blen, "n_particles": n, "stiffness_scale": ks,
+                                "k_n_N_m": mat.k_n, "eta_n_kg_s": mat.eta_n})

@@ -40,9 +40,13 @@ PARAMS = [
           choices=("auto", "on", "off")),
     Param("colouring", "halves", "-", "initial colours", choices=("halves", "layers")),
     Param("view", "top", "-", "frame view", choices=("top", "end", "section")),
+    Param("init_file", "", "-", "CSV/NPZ particle file (x, y=axial, z, radius[, v..][, tag]) instead of fill-and-settle"),
     Param("settle_time", 0.6, "s", "maximum settling time", lo=0.0, hi=20.0),
 ]
 DEFAULT_RUN = {"rotations": 0.25}
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"n_particles": 300, "diameter": 0.1, "length": 0.04, "baffles": "straight",
+                      "settle_time": 0.15, "rpm": 10.0}, "duration_s": 0.01}
 
 
 def n_from_fill(D, L, eps, d, packing=0.6):
@@ -60,9 +64,11 @@ def build(p, ctx):
     inc = p["incline_deg"] if p["incline_deg"] >= 0 else (20.0 if p["baffles"] == "curved" else 0.0)
     b, (lo, hi) = drum_model(3, mat, D, n, omega, baffle=p["baffles"], baffle_height=bh, L=L,
                              incline_deg=inc, colouring=p["colouring"], seed=ctx.seed,
-                             settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt)
+                             settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt,
+                             init_file=p["init_file"] or None)
     b.info["title"] = f"drum3d {p['baffles']} baffles"
     model = b.finalize(lo, hi)
+    n = model.n_grains
     d = mat.d_p
     analysis = {}
     n_slices = max(2, min(20, int(round(L / (4 * d)))))

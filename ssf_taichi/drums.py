@@ -50,7 +50,10 @@ def _box(dim, R, L):
 def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str = "none",
                baffle_height: float = 0.0, n_baffles: int = 4, L: float | None = None,
                incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
-               settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None):
+               settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
+               init_file: str | None = None):
+    """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
+    positions in the drum frame) replaces the fill-and-settle procedure."""
     R = D / 2
     d = material.d_p
     rng = np.random.default_rng(seed)
@@ -64,22 +67,29 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
     else:
         geom = np.zeros((0, 3))
     gr = np.full(len(geom), 0.5 * d)
-    if dim == 2:
-        x0 = fill.hex_in_circle(R, n, d, rng=rng, exclude=(geom, gr))
-    else:
-        x0 = fill.cubic_in_cylinder(R, L, n, d, rng=rng, exclude=(geom, gr))
     lo, hi = _box(dim, R, L)
-    # settle at rest (rotation off: cheaper and what the thesis does before turning)
-    still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L)
-    still.add_grains(x0)
-    x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt)
-    if colouring == "layers":
+    radius = v = file_tag = None
+    if init_file:
+        data = fill.load_particle_file(init_file, dim)
+        x, radius, v, file_tag = data["x"], data["radius"], data["v"], data["tag"]
+    else:
+        if dim == 2:
+            x0 = fill.hex_in_circle(R, n, d, rng=rng, exclude=(geom, gr))
+        else:
+            x0 = fill.cubic_in_cylinder(R, L, n, d, rng=rng, exclude=(geom, gr))
+        # settle at rest (rotation off: cheaper and what the thesis does before turning)
+        still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L)
+        still.add_grains(x0)
+        x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt)
+    if file_tag is not None:
+        tag = file_tag
+    elif colouring == "layers":
         tag = layer_tags(x, axis=-1)
     elif colouring == "halves":
         tag = (x[:, 1] > 0).astype(np.int32)
     else:
         raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
     b = _builder(dim, material, omega, R, geom, inc, L)
-    b.add_grains(x, tag=tag)
+    b.add_grains(x, v=v, radius=radius, tag=tag)
     b.info.update(n_geometry=len(geom))
     return b, (lo, hi)

@@ -5,7 +5,7 @@ Contract: lattice functions return the n lowest (smallest z) non-overlapping lat
 (m, shape (n, dim)) inside the region, at `spacing` x diameter, jittered by a seeded random
 amount far smaller than the gap, and clear of any `exclude` particles (baffles). They raise
 SSFInputError naming `n_particles` when the region cannot hold n grains.
-`load_particle_file(path, dim)` reads CSV (header with x, y[, z], radius[, vx, vy, vz]) or NPZ
+`load_particle_file(path, dim)` reads CSV (header with x, y[, z], radius[, vx, vy, vz][, tag]) or NPZ
 with the same keys; in 2D the columns are x and y (vertical) and are returned as (x, z).
 """
 from __future__ import annotations
@@ -78,7 +78,8 @@ def lattice_in_box(lo, hi, n: int, d: float, spacing: float = 1.04, rng=None) ->
 
 
 def load_particle_file(path: str | Path, dim: int) -> dict:
-    """Read grains from CSV or NPZ. Returns dict x (N, dim), radius (N,), v (N, dim) or None."""
+    """Read grains from CSV or NPZ. Returns dict x (N, dim), radius (N,), v (N, dim) or None,
+    tag (N,) or None."""
     path = Path(path)
     if not path.exists():
         raise SSFInputError(f"init_file {str(path)!r} does not exist")
@@ -102,4 +103,5 @@ def load_particle_file(path: str | Path, dim: int) -> dict:
     r = np.asarray(data["radius"], float)
     if np.any(r <= 0) or not np.all(np.isfinite(x)):
         raise SSFInputError(f"init_file {path}: radius must be > 0 and positions finite")
-    return dict(x=x, radius=r, v=v)
+    tag = np.asarray(data["tag"], np.int32) if "tag" in data else None
+    return dict(x=x, radius=r, v=v, tag=tag)
