@@ -188,8 +188,10 @@ class Simulation:
     def _interactions(self, i, t, stats: ti.template(), half: ti.template()):
         """Total force and torque on grain i at time t, plus contact statistics (if `stats`).
 
-        half: visit each grain pair once (j > i) and push the reaction straight into f[j] and
-        tq[j]; only valid in a serial loop (the fused small-N kernel)."""
+        half: visit each grain pair once (j > i) and push the reaction into f[j] and tq[j]
+        (plain stores in the serial fused kernel; atomic adds, whose order depends on thread
+        timing, in the parallel kernel when half_pairs=True; the default parallel kernel visits
+        both orders and is reproducible bit for bit)."""
         xi = self.x[i]
         ri = self.radius[i]
         vi_n = self._vel_n(i)

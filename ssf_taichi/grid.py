@@ -26,7 +26,9 @@ class CellGrid:
         self.dim = len(lo)
         self.cell_size = float(cell_size)
         self.lo = tuple(float(c) for c in lo)
-        self.shape = tuple(max(3, int(math.ceil((h - l) / cell_size))) for l, h in zip(lo, hi))
+        # one extra cell per axis: a point exactly on the upper face of the box still falls in
+        # an interior cell, never in the (empty) margin layer
+        self.shape = tuple(max(3, int(math.ceil((h - l) / cell_size)) + 1) for l, h in zip(lo, hi))
         self.n_cells = int(np.prod(self.shape))
         self.n_items = max(1, int(n_items))
         self.capacity = int(capacity)

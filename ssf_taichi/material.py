@@ -101,7 +101,8 @@ def tangential_rate(gamma: float, m: float, rotation: bool, wall: bool) -> float
 def time_step_limits(mat: Material, stiffness_scale: float = 1.0) -> dict:
     """Analytic contact times and stability limits (s) for `mat`.
 
-    Returns dict with t_n_pair, t_n_wall, e_pair, e_wall, dt_tangential_pair/wall (= 2/lambda),
+    Returns dict with t_n_pair, t_n_wall, e_pair, e_wall, dt_tangential_pair/wall (= 2/lambda,
+    or 1/lambda with velocity_estimate='predicted_all'),
     dt_limit (the largest step accepted without --unsafe) and dt_default.
     `stiffness_scale` multiplies k_n (e.g. bonds or a stiffer material study).
     """
@@ -110,8 +111,9 @@ def time_step_limits(mat: Material, stiffness_scale: float = 1.0) -> dict:
     t_pair, t_wall = contact_time(k, mat.eta_n, m / 2), contact_time(k, mat.eta_n, m)
     lam_pair = tangential_rate(mat.gamma_pp, m, mat.rotation, wall=False)
     lam_wall = tangential_rate(mat.gamma_pw, m, mat.rotation, wall=True)
-    dt_tp = 2.0 / lam_pair if lam_pair > 0 else math.inf
-    dt_tw = 2.0 / lam_wall if lam_wall > 0 else math.inf
+    h_max = 1.0 if mat.velocity_estimate == "predicted_all" else 2.0  # explicit limit of lambda dt
+    dt_tp = h_max / lam_pair if lam_pair > 0 else math.inf
+    dt_tw = h_max / lam_wall if lam_wall > 0 else math.inf
     t_min = min(t_pair, t_wall)
     dt_limit = min(t_min / MIN_STEPS_PER_CONTACT, dt_tp, dt_tw)
     dt_default = min(t_min / STEPS_PER_CONTACT, SAFETY_TANGENTIAL * dt_tp, SAFETY_TANGENTIAL * dt_tw)
@@ -136,7 +138,7 @@ def choose_dt(mat: Material, dt: float | None, unsafe: bool = False,
             why.append(f"fewer than {MIN_STEPS_PER_CONTACT} steps per contact "
                        f"(t_n = {min(lim['t_n_pair'], lim['t_n_wall']):.3g} s)")
         if dt > min(lim["dt_tangential_pair"], lim["dt_tangential_wall"]):
-            why.append("viscous tangential friction unstable (lambda dt >= 2, "
+            why.append("viscous tangential friction unstable (lambda dt above its explicit limit, "
                        f"2/lambda = {min(lim['dt_tangential_pair'], lim['dt_tangential_wall']):.3g} s)")
         raise SSFInputError(
             f"dt = {dt:.4g} s is above the stability limit {lim['dt_limit']:.4g} s: "

@@ -204,12 +204,13 @@ class ModelBuilder:
         if len(x) == 0:
             return
         # the grid's outer layer of cells is an empty margin: grains must start inside it
+        eps_box = 1e-9 * model.cell_size
         lo = np.asarray(model.lo) + model.cell_size
         hi = np.asarray(model.hi) - model.cell_size
-        out = np.where(np.any((x < lo) | (x > hi), axis=1))[0]
+        out = np.where(np.any((x < lo - eps_box) | (x > hi + eps_box), axis=1))[0]
         if len(out):
             raise SSFInputError(f"{len(out)} grains lie outside the domain box "
-                                f"{tuple(lo.round(6))}..{tuple(hi.round(6))} m "
+                                f"{[round(float(c), 6) for c in lo]}..{[round(float(c), 6) for c in hi]} m "
                                 f"(first: particle {out[0]} at {x[out[0]].round(5).tolist()})")
         for wall in model.walls:
             gap = wall.gap_np(x, 0.0)

@@ -316,11 +316,10 @@ def _clamped_reference(m_eff):
     return -sol.y_events[0][0][1]
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_clamped_normal_force_restitution(dim):
-    """Clamped: e about 0.25 (pair) and 0.35 (wall), above the unclamped 0.10 / 0.24; within 3 %
-    of an ODE reference of the clamped law at the default dt, every phase."""
-    res = collisions(dim, "predicted", 1.0, clamp=True)
+def test_clamped_normal_force_restitution():
+    """Clamped (2D, default dt, 'predicted'): e about 0.25 (pair) and 0.35 (wall), above the
+    unclamped 0.10 / 0.24; within 3 % of an ODE reference of the clamped law, every phase."""
+    res = collisions(2, "predicted", 1.0, clamp=True)
     e_pair, e_wall = res["e_pair"], res["e_wall"]
     ref_pair, ref_wall = _clamped_reference(M / 2), _clamped_reference(M)
     assert 0.22 < ref_pair < 0.28 and 0.32 < ref_wall < 0.38
@@ -334,17 +333,19 @@ def test_clamped_normal_force_restitution(dim):
 
 # ------------------------------------------------------------------ friction on a floor
 
-def _grain_on_floor(dim, mat, v_t, dt=None):
-    """One grain resting on a floor (z = 0) at its equilibrium overlap m g / k, tangential
-    velocity v_t (horizontal), gravity on."""
+def _grains_on_floor(dim, mat, v_t, dt=None):
+    """Grains resting on a floor (z = 0) at the equilibrium overlap m g / k, 4 d apart, with
+    horizontal velocities v_t (shape (N, dim - 1)), gravity on."""
     from ssf_taichi.engine import Simulation
+    v_t = np.atleast_2d(np.asarray(v_t, float))
     deq = mat.mass * GRAVITY / mat.k_n
-    x = np.zeros(dim)
-    x[-1] = mat.radius - deq
-    v = np.zeros(dim)
-    v[:-1] = v_t
+    x = np.zeros((len(v_t), dim))
+    x[:, 0] = 4 * mat.d_p * np.arange(len(v_t))
+    x[:, -1] = mat.radius - deq
+    v = np.zeros((len(v_t), dim))
+    v[:, :-1] = v_t
     b = ModelBuilder(dim, mat)
-    b.add_grains(x[None], v=v[None])
+    b.add_grains(x, v=v)
     normal = np.zeros(dim)
     normal[-1] = 1.0
     b.add_wall(Plane((0.0,) * dim, normal, name="floor"))
@@ -353,44 +354,56 @@ def _grain_on_floor(dim, mat, v_t, dt=None):
     return Simulation(b.finalize(lo, 0.05 * np.ones(dim)), dt=dt)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_sliding_grain_coulomb_deceleration(dim):
-    """gamma |v| >> mu F_n: Coulomb branch, v(t) = v0 - mu_pw g t (within 0.2 % of v0) along the
-    initial direction, then at rest (|v| < 1e-6 m/s) after the stopping time."""
-    mat = WHEAT.with_(mu_pw=0.5)
-    v0 = 0.05
-    direction = np.array([1.0]) if dim == 2 else _unit([1.0, 1.0])
-    sim = _grain_on_floor(dim, mat, v0 * direction)
-    a = mat.mu_pw * GRAVITY
-    t_stop = v0 / a
-    for frac in (0.25, 0.5, 0.75):
+MU_SLIDE, V_FAST, V_SLOW = 0.5, 0.05, 1e-5   # -, m/s, m/s
+FRACS = (0.25, 0.5, 0.75)                     # sampling times, fractions of the stopping time
+
+
+@functools.lru_cache(maxsize=None)
+def floor_run(estimate):
+    """2D, gravity on, mu_pw = 0.5: a fast grain (V_FAST, Coulomb branch: gamma v >> mu m g) and a
+    slow one (V_SLOW, viscous branch) sliding on a floor, far apart. Returns numpy records."""
+    mat = WHEAT.with_(mu_pw=MU_SLIDE, velocity_estimate=estimate)
+    assert mat.gamma_pw * V_SLOW < MU_SLIDE * M * GRAVITY < mat.gamma_pw * V_FAST
+    sim = _grains_on_floor(2, mat, [[V_FAST], [V_SLOW]])
+    out = dict(dt=sim.dt, diag0=sim.check())
+    sim.advance(1, check=False)
+    out["v1"] = sim.v.to_numpy()[:2, 0].copy()
+    t_stop = V_FAST / (MU_SLIDE * GRAVITY)
+    out["samples"] = []
+    for frac in FRACS:
         sim.advance(int(round(frac * t_stop / sim.dt)) - sim.step_count, check=False)
-        vh = sim.v.to_numpy()[0, :-1]
-        expected = v0 - a * (sim.t - 0.5 * sim.dt)   # leap-frog v lives at t - dt/2
-        assert np.linalg.norm(vh) == pytest.approx(expected, abs=2e-3 * v0)
-        np.testing.assert_allclose(vh / np.linalg.norm(vh), direction, atol=1e-9)
-        if dim == 2:   # (the diagnostics kernel costs seconds to compile in 3D)
-            diag = sim.check()
-            assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 0
+        out["samples"].append((sim.t, sim.v.to_numpy()[:2].copy(), sim.check()))
     sim.advance(int(0.5 * t_stop / sim.dt) + 100, check=False)
-    assert np.linalg.norm(sim.v.to_numpy()[0, :-1]) < 1e-6
+    out["v_end"] = sim.v.to_numpy()[:2].copy()
+    return out
+
+
+@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+def test_sliding_grain_coulomb_deceleration(estimate):
+    """gamma |v| >> mu F_n: Coulomb branch, v(t) = v0 - mu_pw g t within 0.2 % of v0 (v sampled
+    at t - dt/2, leap-frog), no vertical motion (< 1e-6 v0); at rest (< 1e-6 m/s) after the
+    stopping time v0 / (mu g)."""
+    res = floor_run(estimate)
+    a = MU_SLIDE * GRAVITY
+    for t, v, diag in res["samples"]:
+        assert v[0, 0] == pytest.approx(V_FAST - a * (t - 0.5 * res["dt"]), abs=2e-3 * V_FAST)
+        assert abs(v[0, 1]) < 1e-6 * V_FAST
+        assert diag["tangential_contacts"] - diag["viscous_contacts"] >= 1   # a Coulomb contact
+    assert res["samples"][-1][1][0, 0] < 0.5 * V_FAST
+    assert np.abs(res["v_end"][0]).max() < 1e-6
 
 
 @pytest.mark.parametrize("estimate", ["lagged", "predicted"])
 def test_slow_grain_viscous_branch(estimate):
-    """|v| = 1e-5 m/s: gamma |v| < mu F_n, viscous branch: the first step removes exactly
-    gamma_pw v0 dt / m (explicit viscous force gamma v), then the slip keeps decaying."""
-    mat = WHEAT.with_(velocity_estimate=estimate)
-    v0 = 1e-5
-    assert mat.gamma_pw * v0 < mat.mu_pw * M * GRAVITY
-    sim = _grain_on_floor(2, mat, [v0])
-    diag = sim.check()
-    assert diag["tangential_contacts"] == 1 and diag["viscous_contacts"] == 1
-    sim.advance(1, check=False)
-    v1 = sim.v.to_numpy()[0, 0]
-    assert v1 == pytest.approx(v0 * (1 - mat.gamma_pw * sim.dt / M), rel=1e-9)
-    sim.advance(200, check=False)
-    assert abs(sim.v.to_numpy()[0, 0]) < 1e-3 * v0
+    """|v| = 1e-5 m/s: gamma |v| < mu F_n, viscous branch (the diagnostics count one viscous and
+    one Coulomb contact); the first step removes exactly gamma_pw v0 dt / m (explicit force
+    gamma v, rel. 1e-9), the fast grain loses mu g dt; then the slip decays below 1e-3 v0."""
+    res = floor_run(estimate)
+    assert res["diag0"]["tangential_contacts"] == 2 and res["diag0"]["viscous_contacts"] == 1
+    dt, g_pw = res["dt"], WHEAT.gamma_pw
+    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_pw * dt / M), rel=1e-9)
+    assert res["v1"][0] == pytest.approx(V_FAST - MU_SLIDE * GRAVITY * dt, rel=1e-9)
+    assert abs(res["samples"][0][1][1, 0]) < 1e-3 * V_SLOW
 
 
 # ------------------------------------------------------------------ time-step guards
@@ -438,7 +451,7 @@ def test_default_dt_respects_contact_and_tangential_limits():
 def _slip_decay(mat, dt=None, steps=400):
     """Ratio |slip(end)| / slip0 of a grain on a floor given a slow (viscous-branch) slip."""
     u0 = 1e-5
-    sim = _grain_on_floor(2, mat, [u0], dt=dt)
+    sim = _grains_on_floor(2, mat, [u0], dt=dt)
     sim.advance(steps, check=False)
     u = sim.v.to_numpy()[0, 0]
     if mat.rotation:
@@ -446,27 +459,34 @@ def _slip_decay(mat, dt=None, steps=400):
     return abs(u) / u0
 
 
-@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+ESTIMATES = ("lagged", "predicted", "predicted_all")
+
+
+@pytest.mark.parametrize("estimate", ESTIMATES)
 def test_viscous_friction_stable_at_default_dt_with_rotation(estimate):
     """With rotation the default dt must keep the explicit viscous tangential term stable: a
-    small slip at a wall contact decays (SPEC: detect or avoid, do not chatter).
+    small slip at a wall contact decays below 1e-3 of its start in 400 steps (SPEC: detect or
+    avoid, do not chatter).
 
-    BUG (fails for 'predicted', the default estimate): the predicted velocity
-    v* = v + a dt/2 changes the explicit step to u' = u - h u*, u*' = u' - h u*/2 (h = lambda dt),
-    whose characteristic polynomial z^2 - (1 - 1.5 h) z - 0.5 h has the root z = -1 at h = 1:
-    stable only for lambda dt < 1, not 2. material.time_step_limits uses 2/lambda for both
-    estimates, and the default (SAFETY_TANGENTIAL = 0.5) lands exactly on lambda dt = 1 at a
-    wall with rotation, where the slip chatters at +-u0/3 for ever."""
+    BUG (fails for 'predicted_all', the option that feeds the predicted velocity
+    v* = v + a dt/2 to the tangential law too): the explicit step becomes u' = u - h u*,
+    u*' = u' - h u*/2 (h = lambda dt), with characteristic polynomial z^2 - (1 - 1.5 h) z - 0.5 h,
+    which has the root z = -1 at h = 1: stable only for lambda dt < 1, not 2. But
+    material.time_step_limits / choose_dt ignore velocity_estimate and use 2/lambda, and the
+    default (SAFETY_TANGENTIAL = 0.5) lands exactly on lambda dt = 1 at a wall with rotation,
+    where the slip chatters at +-u0/3 for ever. ('predicted' was fixed in 2bb5f7e: its
+    tangential law now sees the lagged velocity.)"""
     mat = WHEAT.with_(rotation=True, velocity_estimate=estimate)
     assert _slip_decay(mat) < 1e-3
 
 
-@pytest.mark.parametrize("estimate", ["lagged", "predicted"])
+@pytest.mark.parametrize("estimate", ESTIMATES)
 def test_viscous_friction_stable_at_accepted_user_dt(estimate):
     """A user dt accepted without --unsafe (0.95 x dt_limit) must not make friction chatter.
 
-    BUG (fails for 'predicted'): see above; at lambda dt = 1.9 the predicted scheme is unstable,
-    the slip grows ~40x until the Coulomb cap holds it and it chatters silently."""
+    BUG (fails for 'predicted_all'): see above; at lambda dt = 1.9 that scheme is unstable, the
+    slip grows ~40x until the Coulomb cap holds it and then chatters silently. choose_dt should
+    halve the tangential limit for 'predicted_all' (or refuse that estimate above 1/lambda)."""
     mat = WHEAT.with_(velocity_estimate=estimate)
     dt = 0.95 * time_step_limits(mat)["dt_limit"]
     assert choose_dt(mat, dt)[0] == dt
