@@ -86,9 +86,11 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
     from .analysis_run import RunAnalysis
     analysis = RunAnalysis(setup, sim, writer)
     viewer = None
+    live_state = None
     if live:
         from .io.live import LiveView
         viewer = LiveView.try_open(f"ssf_taichi: {scene.NAME}", (setup.view.width_px, setup.view.width_px))
+    live_state = None if not live else ("opened" if viewer is not None else "unavailable (headless)")
 
     summary = dict(scene=scene.NAME, scene_file=str(scene.PATH), status="running",
                    parameters={k: dict(value=v, unit=next(p.unit for p in scene.PARAMS if p.name == k))
@@ -101,7 +103,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                    duration_s=duration_s, rotations=(duration_s * abs(setup.omega) / (2 * math.pi)
                                                      if setup.omega else None),
                    steps=0, wall_time_s=None, particle_steps_per_s=None, setup_time_s=setup_s,
-                   fused_kernel=sim.fused, versions=_versions(),
+                   fused_kernel=sim.fused, live_window=live_state, versions=_versions(),
                    timing_note="wall_time_s counts DEM stepping only: JIT compilation (warm-up), "
                                "settling, sampling, rendering and writing are excluded", command=" ".join(sys.argv),
                    results=dict(setup.results))

@@ -6,6 +6,12 @@ init per module, and no test keeps a field (or a Simulation) beyond its module.
 """
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import time
+from pathlib import Path
+
 import pytest
 
 
@@ -23,3 +29,37 @@ def ssf_cache(tmp_path_factory):
     """Private settled-bed cache folder for the session (pass as env SSF_CACHE), so tests neither
     read nor pollute the user's ~/.cache/ssf_taichi."""
     return tmp_path_factory.mktemp("ssf_cache")
+
+
+
+
+@pytest.fixture
+def xvfb_display():
+    exe = shutil.which("Xvfb")
+    if exe is None:
+        pytest.skip("Xvfb not installed (apt-get install xvfb)")
+    for n in range(99, 120):
+        if not os.path.exists(f"/tmp/.X{n}-lock") and not os.path.exists(f"/tmp/.X11-unix/X{n}"):
+            break
+    else:
+        pytest.skip("no free X display number in :99-:119")
+    proc = subprocess.Popen([exe, f":{n}", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    sock = Path(f"/tmp/.X11-unix/X{n}")
+    for _ in range(100):
+        if sock.exists() or proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    if not sock.exists():
+        proc.kill()
+        proc.wait()
+        pytest.skip(f"Xvfb :{n} could not be started")
+    try:
+        yield f":{n}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

@@ -235,38 +235,6 @@ def test_live_view_headless_message(monkeypatch, capsys):
     assert capsys.readouterr().out.strip() == HEADLESS_MSG
 
 
-@pytest.fixture
-def xvfb_display():
-    exe = shutil.which("Xvfb")
-    if exe is None:
-        pytest.skip("Xvfb not installed (apt-get install xvfb)")
-    for n in range(99, 120):
-        if not os.path.exists(f"/tmp/.X{n}-lock") and not os.path.exists(f"/tmp/.X11-unix/X{n}"):
-            break
-    else:
-        pytest.skip("no free X display number in :99-:119")
-    proc = subprocess.Popen([exe, f":{n}", "-screen", "0", "640x480x24", "-nolisten", "tcp"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    sock = Path(f"/tmp/.X11-unix/X{n}")
-    for _ in range(100):
-        if sock.exists() or proc.poll() is not None:
-            break
-        time.sleep(0.05)
-    if not sock.exists():
-        proc.kill()
-        proc.wait()
-        pytest.skip(f"Xvfb :{n} could not be started")
-    try:
-        yield f":{n}"
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def test_live_view_under_xvfb(xvfb_display, tmp_path):
     pytest.importorskip("taichi")
     code = textwrap.dedent(f"""
