@@ -77,10 +77,14 @@ def build(p, ctx):
     if p["colouring"] == "halves":
         analysis["entropy"] = None
         analysis["axial"] = {"length": L, "n_slices": 10}
+    draw_geometry = True
     if p["view"] == "top":
-        view = View(2, (-R, -L / 2), (R, L / 2), width_px=480)
-        project = lambda x: np.ascontiguousarray(x[:, [0, 1]]) if len(x) else np.zeros((0, 2))
+        # camera above the drum looking down: screen (x, y), depth -z (the renderer looks
+        # along its second axis); baffles would hide the bed from above, so they are not drawn
+        view = View(3, (-R, -R, -L / 2), (R, R, L / 2), width_px=480, mode="spheres")
+        project = lambda x: np.ascontiguousarray(np.stack([x[:, 0], -x[:, 2], x[:, 1]], 1))
         overlay = [("rect", -R, -L / 2, R, L / 2)]
+        draw_geometry = False
     elif p["view"] == "end":
         view = View(3, lo, hi, width_px=480, mode="spheres")
         project, overlay = None, [("circle", 0.0, 0.0, R)]
@@ -88,7 +92,7 @@ def build(p, ctx):
         view = View(3, lo, hi, width_px=480, mode="section", y_section=0.0)
         project, overlay = None, [("circle", 0.0, 0.0, R)]
     return Setup(model=model, view=view, omega=omega, analysis=analysis, project=project,
-                 overlay=overlay, results={"froude": froude(omega, R)},
+                 overlay=overlay, draw_geometry=draw_geometry, results={"froude": froude(omega, R)},
                  parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
                                 "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
                                 "incline_rad": math.radians(inc), "n_particles": n,

@@ -74,7 +74,8 @@ class RunAnalysis:
             walls = []
             for w in self.sim.model.walls:
                 walls += w.drawables(self.sim.t)
-        geom = (proj(st["geom_x"]), st["geom_radius"]) if "geom_x" in st else None
+        geom = ((proj(st["geom_x"]), st["geom_radius"])
+                if "geom_x" in st and self.setup.draw_geometry else None)
         return render(self.setup.view, proj(st["x"]), st["radius"], self.colors(st), walls=walls,
                       geometry=geom)
 

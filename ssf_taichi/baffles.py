@@ -63,5 +63,6 @@ def curved_3d(R: float, L: float, n: int, height: float, d: float, twist: float 
         th0 = np.pi / 2 + 2 * np.pi * k / n
         Rr, Y = np.meshgrid(rho, ys, indexing="ij")
         th = th0 + twist * (Y / L + 0.5)
+        th = th.ravel()
         out.append(np.stack([Rr.ravel() * np.cos(th), Y.ravel(), Rr.ravel() * np.sin(th)], 1))
     return np.concatenate(out)

@@ -118,6 +118,7 @@ class Setup:
     #: view), and the wall outlines to draw with it (None: the walls' own drawables)
     project: Callable | None = None
     overlay: list | None = None
+    draw_geometry: bool = True
     #: optional Simulation class/factory (same arguments as Simulation), e.g.
     #: trajectory.FrozenSimulation for a static bed or ReplaySimulation for post-processing
     simulation: Callable | None = None
