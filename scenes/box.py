@@ -89,7 +89,8 @@ def build(p, ctx):
         for w in wl:
             b0.add_wall(w)
         b0.add_grains(x)
-        x = settle(b0.finalize(lo, hi), max_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt)
+        x = settle(b0.finalize(lo, hi), max_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt,
+                   unsafe=ctx.unsafe)
     b = ModelBuilder(dim, mat)
     for w in wl:
         b.add_wall(w)

@@ -10,6 +10,8 @@ Particle counts: the thesis' N for (D, fill) when listed (SPEC section 2), other
 packing that reproduces them; `n_particles` > 0 overrides.
 Reports: entropy of mixing vs rotations, mixing time at S = 0.9, top-area/volume ratio
 (Eq. A4) and Froude number.
+stiffness_scale s (verification, issue 4): k_n x s and eta_n x sqrt(s), so the restitution is
+unchanged and the default dt (t_n/100) shrinks as 1/sqrt(s).
 """
 import math
 
@@ -63,7 +65,7 @@ def build(p, ctx):
     if blen >= R:
         raise SSFInputError(f"baffle_length = {blen} m must be < drum radius {R} m")
     b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
-                             seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt,
+                             seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None)
     b.info["title"] = f"drum2d D={D} m fill={eps}"
     model = b.finalize(lo, hi)

@@ -64,7 +64,7 @@ def build(p, ctx):
     inc = p["incline_deg"] if p["incline_deg"] >= 0 else (20.0 if p["baffles"] == "curved" else 0.0)
     b, (lo, hi) = drum_model(3, mat, D, n, omega, baffle=p["baffles"], baffle_height=bh, L=L,
                              incline_deg=inc, colouring=p["colouring"], seed=ctx.seed,
-                             settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt,
+                             settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None)
     b.info["title"] = f"drum3d {p['baffles']} baffles"
     model = b.finalize(lo, hi)

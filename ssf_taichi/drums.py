@@ -51,7 +51,7 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
                baffle_height: float = 0.0, n_baffles: int = 4, L: float | None = None,
                incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
                settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
-               init_file: str | None = None):
+               init_file: str | None = None, unsafe: bool = False):
     """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
     positions in the drum frame) replaces the fill-and-settle procedure."""
     R = D / 2
@@ -80,7 +80,8 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         # settle at rest (rotation off: cheaper and what the thesis does before turning)
         still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L)
         still.add_grains(x0)
-        x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt)
+        x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt,
+                   unsafe=unsafe)
     if file_tag is not None:
         tag = file_tag
     elif colouring == "layers":

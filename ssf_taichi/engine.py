@@ -82,6 +82,9 @@ class Simulation:
         self.vmax2 = ti.field(ti.f64, ())
         self.max_ov = ti.field(ti.f64, ())
         self.max_ov_idx = ti.field(ti.i32, ())
+        self.vmax_idx = ti.field(ti.i32, ())
+        # largest overlap / contact distance each grain met since the last check (every step)
+        self.ov_track = ti.field(real, N)
         self.n_tan = ti.field(ti.i64, ())
         self.n_visc = ti.field(ti.i64, ())
         self._load(model)
@@ -116,6 +119,7 @@ class Simulation:
         im[:n] = 1.0 / model.mass
         self.inv_mass.from_numpy(im)
         self.f.fill(0)
+        self.ov_track.fill(0)
         if self.predicted:
             self.v_est.from_numpy(v[:max(n, 1)])
         if self.rotation:
@@ -143,8 +147,10 @@ class Simulation:
                 speeds.append(abs(rot.omega) * (np.linalg.norm(np.asarray(m.hi) - np.asarray(m.lo))))
         v0 = float(np.sqrt((m.v ** 2).sum(1)).max(initial=0.0))
         vs = max(speeds)
-        per_mass = g * height + 0.5 * v0 ** 2 + 0.5 * vs ** 2
-        return 10.0 * float(m.mass.sum()) * per_mass + 1e-12
+        # floor: 1 m/s per grain, so that releasing an accepted initial overlap without gravity
+        # or motion is not taken for a blow-up
+        per_mass = g * height + 0.5 * v0 ** 2 + 0.5 * vs ** 2 + 0.5 * 1.0 ** 2
+        return 10.0 * float(m.mass.sum()) * per_mass
 
     # -- device functions -----------------------------------------------------------------
     @ti.func
@@ -240,8 +246,8 @@ class Simulation:
                                 self.f[j] -= fc
                                 if ti.static(self.rotation):
                                     self.tq[j] += torque(self.radius[j] * n, -ft)
+                        ov = ti.max(ov, delta / rs)
                         if ti.static(stats):
-                            ov = ti.max(ov, delta / rs)
                             n_t += has_t
                             n_v += visc
         for wall in ti.static(self.model.walls):
@@ -256,8 +262,8 @@ class Simulation:
                 fi += fc
                 if ti.static(self.rotation):
                     tqi += torque(-ri * n, ft)
+                ov = ti.max(ov, delta / (2 * ri))
                 if ti.static(stats):
-                    ov = ti.max(ov, delta / (2 * ri))
                     n_t += has_t
                     n_v += visc
         return fi, tqi, ov, n_t, n_v
@@ -299,14 +305,16 @@ class Simulation:
                 if ti.static(self.rotation):
                     self.tq[i] = ti.zero(self.tq[i])
             for i in range(self.n):
-                fi, tqi, _ov, _nt, _nv = self._interactions(i, t, False, True)
+                fi, tqi, ov, _nt, _nv = self._interactions(i, t, False, True)
                 self.f[i] += fi
+                self.ov_track[i] = ti.max(self.ov_track[i], ov)
                 if ti.static(self.rotation):
                     self.tq[i] += tqi
         else:
             for i in range(self.n):
-                fi, tqi, _ov, _nt, _nv = self._interactions(i, t, False, False)
+                fi, tqi, ov, _nt, _nv = self._interactions(i, t, False, False)
                 self.f[i] = fi
+                self.ov_track[i] = ti.max(self.ov_track[i], ov)
                 if ti.static(self.rotation):
                     self.tq[i] = tqi
 
@@ -358,6 +366,7 @@ class Simulation:
         self.vmax2[None] = 0.0
         self.max_ov[None] = 0.0
         self.max_ov_idx[None] = -1
+        self.vmax_idx[None] = -1
         self.n_tan[None] = 0
         self.n_visc[None] = 0
         for i in range(self.n):
@@ -374,8 +383,12 @@ class Simulation:
                 wi = self.w[i]
                 e += 0.5 * wi.norm_sqr() / self.inv_inertia[i]
             self.ke[None] += ti.cast(e, ti.f64)
-            ti.atomic_max(self.vmax2[None], ti.cast(vi.norm_sqr(), ti.f64))
+            old_v = ti.atomic_max(self.vmax2[None], ti.cast(vi.norm_sqr(), ti.f64))
+            if vi.norm_sqr() > old_v:
+                self.vmax_idx[None] = i
             _f, _tq, ov, nt, nv = self._interactions(i, t, True, False)
+            ov = ti.max(ov, self.ov_track[i])  # the deepest overlap since the last check
+            self.ov_track[i] = 0.0
             old = ti.atomic_max(self.max_ov[None], ti.cast(ov, ti.f64))
             if ov > old:
                 self.max_ov_idx[None] = i
@@ -442,10 +455,11 @@ class Simulation:
                                   f"(position {[round(float(c), 5) for c in xo]})", step, t, int(out))
         cell = self.grid.overflow_cell[None]
         if cell >= 0:
+            first = self.grid.start[cell]
             raise SimulationError(
                 f"grid cell {cell} holds {self.grid.count[cell]} particles, above its capacity "
                 f"{self.grid.capacity} (grid_cell_capacity): particles are crushed together",
-                step, t)
+                step, t, int(self.grid.sorted[first]))
         nan = self.nan_idx[None]
         if nan >= 0:
             raise SimulationError("position or velocity became NaN/inf; reduce dt", step, t, int(nan))
@@ -457,8 +471,9 @@ class Simulation:
         ke = self.ke[None]
         if ke > self.energy_limit_J:
             raise SimulationError(f"kinetic energy {ke:.4g} J exceeds the runaway limit "
-                                  f"{self.energy_limit_J:.4g} J: the integration is unstable",
-                                  step, t)
+                                  f"{self.energy_limit_J:.4g} J: the integration is unstable "
+                                  "(the particle named is the fastest)",
+                                  step, t, int(self.vmax_idx[None]))
         self.last_diag = dict(step=step, kinetic_energy_J=ke, max_overlap_rel=ov,
                               max_speed_m_s=math.sqrt(self.vmax2[None]),
                               tangential_contacts=int(self.n_tan[None]),

@@ -11,8 +11,13 @@ from dataclasses import dataclass, asdict, replace
 
 from .errors import SSFInputError
 
-#: default dt = SAFETY_TANGENTIAL * (2 / lambda_max) at most, and t_n / STEPS_PER_CONTACT at most
-SAFETY_TANGENTIAL = 0.5
+#: default dt = SAFETY_TANGENTIAL * (tangential limit) at most, and t_n / STEPS_PER_CONTACT at most
+SAFETY_TANGENTIAL = 0.9
+#: a grain in a packed bed has several contacts, so the largest eigenvalue of the explicit
+#: viscous tangential term exceeds the single-contact rate: `verify` measured lambda_max =
+#: 1.8 (no spin) and 2.3 (spin) x the single-wall rate in a settled drum bed; the limits use
+#: these factors rounded up
+BED_FACTOR = {False: 2.0, True: 2.5}
 STEPS_PER_CONTACT = 100      # thesis: dt = 2e-5 s ~ t_n / 100
 MIN_STEPS_PER_CONTACT = 10   # a user dt giving fewer steps per contact than this is refused
 
@@ -101,8 +106,8 @@ def tangential_rate(gamma: float, m: float, rotation: bool, wall: bool) -> float
 def time_step_limits(mat: Material, stiffness_scale: float = 1.0) -> dict:
     """Analytic contact times and stability limits (s) for `mat`.
 
-    Returns dict with t_n_pair, t_n_wall, e_pair, e_wall, dt_tangential_pair/wall (= 2/lambda,
-    or 1/lambda with velocity_estimate='predicted_all'),
+    Returns dict with t_n_pair, t_n_wall, e_pair, e_wall, dt_tangential_pair/wall
+    (= 2 / (BED_FACTOR lambda), or 1 / (BED_FACTOR lambda) with 'predicted_all'),
     dt_limit (the largest step accepted without --unsafe) and dt_default.
     `stiffness_scale` multiplies k_n (e.g. bonds or a stiffer material study).
     """
@@ -112,15 +117,16 @@ def time_step_limits(mat: Material, stiffness_scale: float = 1.0) -> dict:
     lam_pair = tangential_rate(mat.gamma_pp, m, mat.rotation, wall=False)
     lam_wall = tangential_rate(mat.gamma_pw, m, mat.rotation, wall=True)
     h_max = 1.0 if mat.velocity_estimate == "predicted_all" else 2.0  # explicit limit of lambda dt
-    dt_tp = h_max / lam_pair if lam_pair > 0 else math.inf
-    dt_tw = h_max / lam_wall if lam_wall > 0 else math.inf
+    bed = BED_FACTOR[bool(mat.rotation)]
+    dt_tp = h_max / (bed * lam_pair) if lam_pair > 0 else math.inf
+    dt_tw = h_max / (bed * lam_wall) if lam_wall > 0 else math.inf
     t_min = min(t_pair, t_wall)
     dt_limit = min(t_min / MIN_STEPS_PER_CONTACT, dt_tp, dt_tw)
     dt_default = min(t_min / STEPS_PER_CONTACT, SAFETY_TANGENTIAL * dt_tp, SAFETY_TANGENTIAL * dt_tw)
     return dict(t_n_pair=t_pair, t_n_wall=t_wall,
                 e_pair=restitution(k, mat.eta_n, m / 2), e_wall=restitution(k, mat.eta_n, m),
                 dt_tangential_pair=dt_tp, dt_tangential_wall=dt_tw,
-                dt_limit=dt_limit, dt_default=dt_default,
+                dt_limit=dt_limit, dt_default=dt_default, bed_factor=bed,
                 safety_tangential=SAFETY_TANGENTIAL, steps_per_contact=STEPS_PER_CONTACT)
 
 

@@ -182,8 +182,10 @@ class ModelBuilder:
                 blo, bhi = -np.ones(d), np.ones(d)
             lo = blo if lo is None else lo
             hi = bhi if hi is None else hi
-        rmax = max(model.radius.max(initial=0), model.geom_radius.max(initial=0), 1e-9)
-        h = float(cell_size) if cell_size else 2 * rmax
+        rmax = max(model.radius.max(initial=0), model.geom_radius.max(initial=0))
+        if not rmax > 0:  # no particle at all (an empty drum): size the grid for the material's grains
+            rmax = self.material.radius
+        h = float(cell_size) if cell_size else 2 * float(rmax)  # plain floats: readable messages
         if h < 2 * rmax * (1 - 1e-9):
             raise SSFInputError(f"cell_size must be >= the largest diameter {2 * rmax:.4g} m; got {h:.4g} m")
         margin = h

@@ -33,7 +33,8 @@ def _key(model, max_time_s, ke_per_grain_J, dt) -> str:
 
 
 def settle(model, max_time_s: float = 1.0, ke_per_grain_J: float = 1e-9, check_s: float = 0.05,
-           dt: float | None = None, cache_dir: Path | None = None, log=print) -> np.ndarray:
+           dt: float | None = None, cache_dir: Path | None = None, log=print,
+           unsafe: bool = False) -> np.ndarray:
     from .engine import Simulation
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
     key = _key(model, max_time_s, ke_per_grain_J, dt)
@@ -43,7 +44,7 @@ def settle(model, max_time_s: float = 1.0, ke_per_grain_J: float = 1e-9, check_s
             return np.load(path)["x"]
         except Exception:  # a truncated cache file is simply recomputed
             pass
-    sim = Simulation(model, dt=dt)
+    sim = Simulation(model, dt=dt, unsafe=unsafe)
     steps = max(1, int(round(check_s / sim.dt)))
     t_run = 0.0
     ke = np.inf
