@@ -39,10 +39,13 @@ def main(argv=None):
     ap.add_argument("--rpm", type=float, default=5.0)
     ap.add_argument("--max-rotations", type=float, default=None,
                     help="rotation budget per run (default 2 x thesis value + 1)")
-    ap.add_argument("--rpm-rotations", type=float, default=2.0,
+    ap.add_argument("--rpm-rotations", type=float, default=1.0,
                     help="rotations for the rpm study (0.5 rpm is slow: 120 s per rotation)")
+    ap.add_argument("--large-drum-rotations", type=float, default=1.0,
+                    help="rotation budget for D = 1.0 m (12634 grains; mixing needs ~10)")
     ap.add_argument("--out", default="outputs/validate_drum2d")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--resume", action="store_true", help="reuse finished cases in --out")
     a = ap.parse_args(argv)
     out = Path(a.out)
     rows = []
@@ -55,7 +58,10 @@ def main(argv=None):
             budget = a.max_rotations or (2 * thesis + 1)
             if study == "rpm":
                 budget = a.rpm_rotations
-            if key in done_keys and done_keys[key]["budget"] >= budget:
+            if over.get("diameter") == 1.0:
+                budget = min(budget, a.large_drum_rotations)
+            if key in done_keys and (done_keys[key]["budget"] >= budget
+                                     or done_keys[key]["mixing_rotations"] is not None):
                 res = dict(done_keys[key], study=study, label=label)
                 rows.append(res)
                 continue
@@ -67,17 +73,26 @@ def main(argv=None):
                 return held["n"] >= 25  # samples every 0.01 rotation
 
             t0 = time.perf_counter()
-            summ = run_scene("drum2d", params, rotations=budget, frames=0, movie="none",
+            case_dir = out / f"{study}-{label.replace(' ', '_')}"
+            prev = case_dir / "summary.json"
+            if a.resume and prev.exists() and json.loads(prev.read_text()).get("status") == "completed":
+                summ = json.loads(prev.read_text())  # finished in an earlier call
+            else:
+                summ = None
+            summ = summ or run_scene("drum2d", params, rotations=budget, frames=0, movie="none",
                              out_dir=out / f"{study}-{label.replace(' ', '_')}", progress=False,
                              seed=a.seed, stop_when=stop, log=lambda s: None,
                              metrics_every_s=(60.0 / params["rpm"]) / 100)
             res = summ["results"]
+            import numpy as np
+            m = np.genfromtxt(out / f"{study}-{label.replace(' ', '_')}" / "metrics.csv", delimiter=",", names=True)
+            s1 = float(np.interp(1.0, m["rotations"], m["entropy"])) if m["rotations"].max() >= 1.0 else None
             row = dict(study=study, label=label, budget=budget, particles=summ["particles"],
                        rpm=params["rpm"], mixing_rotations=res.get("mixing_time_rotations"),
-                       thesis=thesis, final_entropy=res.get("final_entropy"),
+                       thesis=thesis, final_entropy=res.get("final_entropy"), entropy_1rot=s1,
                        top_area_volume=res.get("top_area_volume_ratio_per_m"),
                        viscous_share=res.get("viscous_share_mean"),
-                       run_s=time.perf_counter() - t0, rotations_run=summ["simulated_time_s"] * params["rpm"] / 60)
+                       run_s=summ.get("total_time_s") or time.perf_counter() - t0, rotations_run=summ["simulated_time_s"] * params["rpm"] / 60)
             rows.append(row)
             done_keys[key] = row
             print(f"  {study:<8} {label:<14} N={row['particles']:<6} mixing "
@@ -85,13 +100,14 @@ def main(argv=None):
                   f" rot (thesis {thesis}) in {row['run_s']:.0f} s", flush=True)
     print()
     print(f"{'study':<8} {'case':<14} {'N':>6} {'rpm':>4} {'A/V 1/m':>8} {'mixing (rot)':>13} "
-          f"{'thesis':>7} {'S_end':>6} {'visc%':>6} {'run s':>7}")
+          f"{'thesis':>7} {'S(1rot)':>7} {'S_end':>6} {'visc%':>6} {'run s':>7}")
     for r in rows:
         mt = f"{r['mixing_rotations']:.2f}" if r["mixing_rotations"] is not None else f">{r['rotations_run']:.2f}"
         av = f"{r['top_area_volume']:.1f}" if r["top_area_volume"] else "-"
         vs = f"{100 * r['viscous_share']:.0f}" if r["viscous_share"] else "-"
+        s1 = f"{r['entropy_1rot']:.3f}" if r.get("entropy_1rot") is not None else "-"
         print(f"{r['study']:<8} {r['label']:<14} {r['particles']:>6} {r['rpm']:>4g} {av:>8} {mt:>13} "
-              f"{r['thesis']:>7g} {r['final_entropy'] or float('nan'):>6.3f} {vs:>6} {r['run_s']:>7.0f}")
+              f"{r['thesis']:>7g} {s1:>7} {r['final_entropy'] or float('nan'):>6.3f} {vs:>6} {r['run_s']:>7.0f}")
     print(f"total run time {time.perf_counter() - t_all:.0f} s")
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.json").write_text(json.dumps(rows, indent=2))

@@ -95,6 +95,7 @@ def build(p, ctx):
     for w in wl:
         b.add_wall(w)
     b.add_grains(x, v=v, radius=radius, tag=layer_tags(x) if len(x) else None)
+    b.info["settled"] = bool(not p["init_file"] and p["settle"])
     try:
         model = b.finalize(lo, hi)
     except SSFInputError as e:

@@ -92,5 +92,6 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
     b = _builder(dim, material, omega, R, geom, inc, L)
     b.add_grains(x, v=v, radius=radius, tag=tag)
+    b.info["settled"] = not init_file
     b.info.update(n_geometry=len(geom))
     return b, (lo, hi)

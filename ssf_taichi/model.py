@@ -20,6 +20,7 @@ from .material import Material
 from .walls import Rotation
 
 GRAVITY = 9.81
+SETTLED_OVERLAP_TOLERANCE = 0.25  # = Simulation's default overlap_limit
 
 
 @dataclass
@@ -198,6 +199,11 @@ class ModelBuilder:
             per_axis = int(np.floor(h / (2 * rmin * 0.8))) + 1
             cell_capacity = max(8, 2 * per_axis ** d)
         model.cell_capacity = int(cell_capacity)
+        if self.info.get("settled"):
+            # grains from our own settling run carry the overlaps of a loaded bed (a grain resting
+            # on a baffle tip under an arch: > 10 %); that run's guard bounded them by the run-time
+            # overlap limit, which is what is checked here
+            overlap_tolerance = max(overlap_tolerance, SETTLED_OVERLAP_TOLERANCE)
         self._validate(model, check_overlap, overlap_tolerance)
         return model
 
