@@ -49,7 +49,12 @@ PARAMS = [
     Param("store_trajectory", 0.0, "s", "store positions every so many s (0 = off)", lo=0.0, hi=1e4),
     Param("trajectory", "", "-", "replay this trajectory.npz instead of running the DEM"),
     Param("loop", True, "-", "repeat a replayed trajectory"),
+    Param("loop_start", 0.0, "s", "a looped replay repeats the trajectory from this time on", lo=0.0, hi=1e6),
 ]
+
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"diameter": 0.06, "fill": 0.3, "n_particles": 25, "settle_time": 0.1,
+                      "probe_depths": "0.005,0.01"}, "duration_s": 0.3}
 
 
 def DEFAULT_RUN(p):
@@ -84,7 +89,8 @@ def build(p, ctx):
     vmin = min(lo_T, heat.T_init_K) - ZERO_C_K
     vmax = max(hi_T, heat.T_init_K) - ZERO_C_K
     return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega or None,
-                 simulation=scene_simulation(frozen=omega == 0, trajectory=p["trajectory"], loop=p["loop"]),
+                 simulation=scene_simulation(frozen=omega == 0, trajectory=p["trajectory"], loop=p["loop"],
+                                             loop_start_s=p["loop_start"] or None),
                  color=("heat", "T_C", vmin, vmax if vmax > vmin else vmin + 1.0),
                  parameters_si={"diameter_m": D, "fill": eps, "omega_rad_s": omega, "n_particles": n,
                                 "T_bed_K": heat.T_init_K, "wall_history": wall.describe(),

@@ -41,10 +41,13 @@ PARAMS = [
     Param("current", 0.05, "A", "heating current", lo=0.0, hi=10.0),
     Param("heat_capacity", 10.0, "J/(m K)", "A rho c_p of the pen per length", lo=1e-3, hi=1e4),
     Param("dt_h", 0.1, "s", "heat step", lo=1e-4, hi=10.0),
+    Param("contact_gap", 0.0, "m", "pairs closer than this surface gap conduct (0: touching only)", lo=0.0, hi=0.005),
     Param("fit_csv", "", "-", "response curve to fit (CSV time_s,dT_K); empty = this run's own curve"),
     Param("settle_time", 1.5, "s", "maximum settling time of the bed", lo=0.0, hi=20.0),
 ]
 DEFAULT_RUN = {"duration_s": 200.0}
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"cylinder_radius": 0.015, "settle_time": 0.2}, "duration_s": 1.0}
 
 
 def _fill(R, pen_r, d, rng):
@@ -80,7 +83,8 @@ def build(p, ctx):
     alpha = p["alpha"] or float(HeatParams().alpha(T_amb))
     heat = HeatParams.constant_alpha(
         alpha, dt_h_s=p["dt_h"], alpha_wall_per_s=p["alpha_wall"], wall=ConstantT(T_amb),
-        T_init_K=T_amb, sources=(HeatSource((n,), rate),), tracked=(("pen", n),))
+        T_init_K=T_amb, sources=(HeatSource((n,), rate),), tracked=(("pen", n),),
+        contact_gap_m=p["contact_gap"])
     b.add_module(HeatModule(heat))
     b.add_module(NeedleProbe(pen=n, rate_K_s=rate, fit_csv=p["fit_csv"] or None, alpha_used=alpha))
     b.info["title"] = f"needle probe R={R} m"

@@ -54,7 +54,12 @@ PARAMS = [
     Param("store_trajectory", 0.0, "s", "store positions every so many s (0 = off)", lo=0.0, hi=1e4),
     Param("trajectory", "", "-", "replay this trajectory.npz instead of running the DEM"),
     Param("loop", False, "-", "repeat a replayed trajectory"),
+    Param("loop_start", 0.0, "s", "a looped replay repeats the trajectory from this time on", lo=0.0, hi=1e6),
 ]
+
+#: small, fast variant used by the scene smoke test (tests/test_scenes.py)
+SMOKE_TEST = {"set": {"diameter": 0.06, "fill": 0.3, "n_particles": 25, "settle_time": 0.1,
+                      "spray_rate": 1.95, "n_experiment": 86051, "u": 5.0}, "duration_s": 0.5}
 
 
 def DEFAULT_RUN(p):
@@ -104,7 +109,8 @@ def build(p, ctx):
     b.info["title"] = f"spray2d fill={eps} rpm={p['rpm']} {p['protocol']}"
     model = b.finalize(lo, hi)
     return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega or None,
-                 simulation=scene_simulation(frozen=omega == 0, trajectory=p["trajectory"], loop=p["loop"]),
+                 simulation=scene_simulation(frozen=omega == 0, trajectory=p["trajectory"], loop=p["loop"],
+                                             loop_start_s=p["loop_start"] or None),
                  color=("water", "total_uL", 0.0, 2.0 * p["V_abs0"] or 1.0),
                  parameters_si={"diameter_m": D, "fill": eps, "omega_rad_s": omega, "n_particles": n,
                                 "spray_rate_m3_s": rate, "spray_rate_note":

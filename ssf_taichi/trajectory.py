@@ -5,7 +5,8 @@ ch. 5) to study parameters fast, and fitted alpha on a static bed. Contract:
   `FrozenSimulation(model, time_step_s=1e-3)`: a Simulation whose grains never move. Time
       advances in steps of `time_step_s` (no DEM kernel runs), geometry follows its motion,
       modules update on their schedule on the frozen contact set; `check()` only refreshes the
-      grid. `positions_version` changes whenever positions change, so modules may cache contacts.
+      grid, and only when something moved. `contacts_key` changes whenever positions change, so
+      modules may cache their contact sets on it.
   `Trajectory(times_s (F,), x (F, N, dim), geom_x (F, G, dim) or None, radius (N,))`, with
       `save(path)` / `Trajectory.load(path)` (npz).
   `TrajectoryRecorder(interval_s)`: a PhysicsModule named 'trajectory' that stores the grain (and
@@ -13,8 +14,9 @@ ch. 5) to study parameters fast, and fitted alpha on a static bed. Contract:
       driver's `plots(writer)` hook writes `trajectory.npz` into the run folder.
   `ReplaySimulation(model, trajectory, loop=False)`: a FrozenSimulation whose positions follow the
       stored frames: at every module update the frame nearest in time is loaded (zero-order hold
-      of the contact set between frames); with loop=True the frames repeat with period
-      times[-1] - times[0] (record whole rotations, so that the last frame matches the first).
+      of the contact set between frames); with loop=True, past its end the part from
+      `loop_start_s` (default: the start) repeats: record whole rotations after the spin-up, so
+      that the last frame matches the loop start.
   `replay(model, trajectory, modules, duration_s, loop=False)` runs `modules` (fresh instances,
       other parameters) on a stored trajectory and returns the ReplaySimulation.
 Error of post-processing: contacts shorter than the frame interval are missed or stretched;
@@ -49,6 +51,26 @@ class FrozenSimulation(Simulation):
         self.dt = float(time_step_s)   # time resolution only: no DEM step is ever taken
         self.frozen = True
         self.positions_version = 0
+        self._move_geom = self.ng > 0
+        self._grid_key = None
+
+    @property
+    def contacts_key(self):
+        """Changes whenever the contact set may have changed (modules cache on it)."""
+        return (self.positions_version, self.t if self._move_geom else None)
+
+    @ti.kernel
+    def _frame_grid(self, t: ti.f64):
+        if ti.static(self._move_geom):
+            self._move_geometry(t)
+        self.grid.build(self.x, self.nt, True)
+
+    def _refresh_geometry_and_grid(self, t):
+        # the engine refreshes before every module update; here only when something moved
+        key = (self.positions_version, t if self._move_geom else None)
+        if key != self._grid_key:
+            self._frame_grid(t)
+            self._grid_key = key
 
     def _dem_steps(self, n: int):
         if n > 0:
@@ -98,10 +120,14 @@ class Trajectory:
         d = np.load(path)
         return cls(d["times_s"], d["x"], d["radius"], d["geom_x"] if "geom_x" in d else None)
 
-    def frame_index(self, t: float, loop: bool = False) -> int:
-        if loop and len(self.times_s) > 1:
-            period = float(self.times_s[-1] - self.times_s[0])
-            t = (t - self.times_s[0]) % period + self.times_s[0]
+    def frame_index(self, t: float, loop: bool = False, loop_start_s: float | None = None) -> int:
+        """Frame nearest to t; past the end with `loop`, the part from loop_start_s (default
+        the first frame) to the end repeats."""
+        end = float(self.times_s[-1])
+        if loop and t > end + 0.5 * self.interval_s:   # the last frame is nearest up to there
+            start = float(self.times_s[0]) if loop_start_s is None else float(loop_start_s)
+            if end - start > 0:
+                t = start + (t - start) % (end - start)
         k = int(np.searchsorted(self.times_s, t))
         if k >= len(self.times_s):
             return len(self.times_s) - 1
@@ -141,7 +167,7 @@ class TrajectoryRecorder(PhysicsModule):
 
     def update(self, sim, t, dt_module) -> None:
         # own schedule: the engine's first call may come before t = interval
-        if t >= self._next - 1e-9 * self._interval:
+        if t >= self._next - 0.5 * sim.dt:
             self._record(sim, t)
             self._next += self._interval
 
@@ -161,17 +187,23 @@ class TrajectoryRecorder(PhysicsModule):
 
 @ti.data_oriented
 class ReplaySimulation(FrozenSimulation):
-    def __init__(self, model, trajectory: Trajectory, loop: bool = False, **kw):
+    def __init__(self, model, trajectory: Trajectory, loop: bool = False,
+                 loop_start_s: float | None = None, **kw):
         if trajectory.x.shape[1:] != model.x.shape:
             raise SSFInputError(f"trajectory holds {trajectory.x.shape[1:]} positions; the model "
                                 f"has {model.x.shape}: record it from the same scene and parameters")
-        self.traj, self.loop = trajectory, bool(loop)
+        self.traj, self.loop, self.loop_start_s = trajectory, bool(loop), loop_start_s
+        if loop_start_s is not None and not trajectory.times_s[0] <= loop_start_s < trajectory.times_s[-1]:
+            raise SSFInputError(f"loop_start = {loop_start_s} s must lie inside the trajectory "
+                                f"({trajectory.times_s[0]}..{trajectory.times_s[-1]} s)")
         self._frame = None
         super().__init__(model, **kw)
-        self._load(0.0)
+        # geometry positions come from the stored frames when recorded, else from the motion at t
+        self._move_geom = trajectory.geom_x is None and model.n_geometry > 0
+        self._load_frame(0.0)
 
-    def _load(self, t):
-        k = self.traj.frame_index(t, self.loop)
+    def _load_frame(self, t):
+        k = self.traj.frame_index(t, self.loop, self.loop_start_s)
         if k != self._frame:
             g = self.traj.geom_x[k] if self.traj.geom_x is not None else None
             self.set_positions(self.traj.x[k], g)
@@ -179,24 +211,18 @@ class ReplaySimulation(FrozenSimulation):
 
     def _dem_steps(self, n: int):
         super()._dem_steps(n)
-        self._load(self.t)
+        self._load_frame(self.t)
 
-    @ti.kernel
-    def _grid_only(self):
-        self.grid.build(self.x, self.nt, True)
-
-    def _refresh_geometry_and_grid(self, t):
-        # geometry positions come from the stored frames, not from the motion at t
-        self._grid_only() if self.traj.geom_x is not None else super()._refresh_geometry_and_grid(t)
 
 
 def replay(model, trajectory: Trajectory, modules, duration_s: float | None = None,
-           loop: bool = False, on_sample=None, sample_every_s: float | None = None) -> ReplaySimulation:
+           loop: bool = False, loop_start_s: float | None = None, on_sample=None,
+           sample_every_s: float | None = None) -> ReplaySimulation:
     """Run `modules` on a stored trajectory; `on_sample(sim)` is called every sample_every_s."""
     m = dataclasses.replace(model, modules=list(modules))
-    sim = ReplaySimulation(m, trajectory, loop=loop)
+    sim = ReplaySimulation(m, trajectory, loop=loop, loop_start_s=loop_start_s)
     end = float(trajectory.times_s[-1]) if duration_s is None else float(duration_s)
-    if not loop and end > trajectory.times_s[-1] + 1e-9:
+    if not loop and end > trajectory.times_s[-1] + 0.5 * trajectory.interval_s:
         raise SSFInputError(f"duration {end} s exceeds the stored trajectory ({trajectory.times_s[-1]} s); "
                             "pass loop=True to repeat it")
     every = sample_every_s or end
@@ -214,12 +240,13 @@ def replay(model, trajectory: Trajectory, modules, duration_s: float | None = No
     return sim
 
 
-def scene_simulation(frozen: bool = False, trajectory: str = "", loop: bool = True):
+def scene_simulation(frozen: bool = False, trajectory: str = "", loop: bool = True,
+                     loop_start_s: float | None = None):
     """Scene-edge helper: the Setup.simulation factory for a static bed (`frozen`), a replay of a
     stored trajectory file (post-processing), or None (the coupled DEM)."""
     if trajectory:
         traj = Trajectory.load(trajectory)
-        return lambda model, **kw: ReplaySimulation(model, traj, loop=loop, **kw)
+        return lambda model, **kw: ReplaySimulation(model, traj, loop=loop, loop_start_s=loop_start_s, **kw)
     return FrozenSimulation if frozen else None
 
 

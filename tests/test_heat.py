@@ -213,7 +213,10 @@ def test_heat_field_stays_float64_under_float32_dem():
         sim = frozen([[0.0, 0.0], [0.999 * D, 0.0]], [heat])
         sim.run(10.0)
         T = heat.temperatures()
-        # increments of 1e-10 K per step on 300 K: lost in float32 (eps 3e-5 K), kept in float64
-        assert T[0] - 300.0 == pytest.approx(1e-3 * (1 - (1 - 2e-7) ** 100) / 2, rel=1e-4)
+        # increments of 1e-10 K per step on 300 K: lost in float32 (ulp 3e-5 K), kept in float64
+        # (ulp 6e-14 K: 100 roundings of up to 3e-14 K on a 1e-8 K rise)
+        assert np.float32(300.0) + np.float32(1e-10) == np.float32(300.0)
+        assert T[0] - 300.0 == pytest.approx(1e-3 * (1 - (1 - 2e-7) ** 100) / 2, rel=1e-3)
+        assert heat.T.dtype == ti_f64() and sim.x.dtype != ti_f64()
     finally:
         runtime.init("cpu", "f64")

@@ -88,7 +88,8 @@ class HeatParams:
 
     def alpha(self, T_mean_K):
         """Contact coefficient (1/s) at mean pair temperature T_mean_K (K); clipped at 0."""
-        return np.maximum(self.alpha0_per_s + self.alpha_slope_per_s_K * (np.asarray(T_mean_K) - self.alpha_ref_K), 0.0)
+        dT = np.asarray(T_mean_K) - self.alpha_ref_K
+        return np.maximum(self.alpha0_per_s + self.alpha_slope_per_s_K * dT, 0.0)
 
     @staticmethod
     def constant_alpha(alpha_per_s: float, **kw) -> "HeatParams":
@@ -143,8 +144,7 @@ class HeatModule(PhysicsModule):
         self.src = ti.field(ti.f64, N)
         self.exch = ti.field(ti.i32, len(exch))
         self.exch.from_numpy(np.asarray(exch, np.int32))
-        self.max_rate = ti.field(ti.f64, ())
-        self.wall_step = ti.field(ti.f64, ())
+        self.stats = ti.field(ti.f64, 2)   # [max dt_h * sum(alpha), wall heat input of the step]
         self.cs = ContactSet(sim, gap=p.contact_gap_m)
         self._exch_any = sum(exch)
         # coefficients as plain floats: compile-time constants of the kernel
@@ -190,7 +190,8 @@ class HeatModule(PhysicsModule):
     # -- kernel -------------------------------------------------------------------------
     @ti.func
     def _alpha(self, Ti, Tj):
-        return ti.max(self._a0 + self._slope * (0.5 * (Ti + Tj) - self._ref), 0.0)
+        # ti.f64(): a bare Python float would become a float32 constant under --precision f32
+        return ti.max(ti.f64(self._a0) + ti.f64(self._slope) * (0.5 * (Ti + Tj) - ti.f64(self._ref)), 0.0)
 
     @ti.kernel
     def _step(self, dt: ti.f64, n_pairs: ti.i32, n_walls: ti.i32, Tw: ti.f64):
@@ -205,25 +206,25 @@ class HeatModule(PhysicsModule):
             self.dT[j] -= flux
             self.asum[i] += a
             self.asum[j] += a
-        self.wall_step[None] = 0.0
+        self.stats[1] = 0.0
         for q in range(n_walls):
             i, k = self.cs.wall_i[q], self.cs.wall_k[q]
             if self.exch[k]:
-                aw = self._aw
+                aw = ti.f64(self._aw)
                 flux = aw * (Tw - self.T[i]) * dt
                 self.dT[i] += flux
                 self.asum[i] += aw
-                self.wall_step[None] += flux
-        self.max_rate[None] = 0.0
+                self.stats[1] += flux
+        self.stats[0] = 0.0
         for i in range(self.n):
-            ti.atomic_max(self.max_rate[None], self.asum[i] * dt)
+            ti.atomic_max(self.stats[0], self.asum[i] * dt)
         for i in range(self.n):
-            if self.max_rate[None] < 1.0:  # refuse an unstable step: T stays as it was
+            if self.stats[0] < 1.0:  # refuse an unstable step: T stays as it was
                 self.T[i] += self.dT[i] + self.src[i] * dt
 
     # -- host ---------------------------------------------------------------------------
     def _contacts(self, sim):
-        key = getattr(sim, "positions_version", None)
+        key = getattr(sim, "contacts_key", None)  # frozen beds: rebuild only after a change
         if key is None or key != self._cs_key:
             self.cs.build()
             self._cs_key = key
@@ -239,7 +240,8 @@ class HeatModule(PhysicsModule):
 
     def update(self, sim, t: float, dt_module: float) -> None:
         dt = self.p.dt_h_s
-        n = int(math.floor((t - self.t_int) / dt + 1e-6))
+        # steps due by t; the engine calls a due update up to half a DEM step early
+        n = int(math.floor((t - self.t_int + 0.5 * sim.dt) / dt + 1e-9))
         if n <= 0 or self.n == 0:
             return
         self._contacts(sim)
@@ -249,7 +251,7 @@ class HeatModule(PhysicsModule):
             Tw = self.p.wall(t0) if self.p.wall is not None else 0.0
             src_total = self._sources(t0, t0 + dt)
             self._step(dt, npairs, nwalls, Tw)
-            rate = self.max_rate[None]
+            rate, wall_step = self.stats.to_numpy()
             if rate >= 1.0:
                 i = int(np.argmax(self.asum.to_numpy()[:self.n]))
                 raise SimulationError(
@@ -257,7 +259,7 @@ class HeatModule(PhysicsModule):
                     f"(particle {i}, {self.asum[i]:.4g} 1/s summed over its contacts); allowed: "
                     f"dt_h < {dt / rate:.4g} s", sim.step_count, t0, i)
             self.max_rate_seen = max(self.max_rate_seen, rate)
-            self.wall_in += self.wall_step[None]
+            self.wall_in += float(wall_step)
             self.source_in += src_total * dt
             self.t_int = t0 + dt
             self.steps += 1

@@ -131,9 +131,11 @@ class NeedleProbe(PhysicsModule):
                    duration_s=self.times[-1], fit=res,
                    pen_contacts=int(((pi == self.pen) | (pj == self.pen)).sum()),
                    method="contact set frozen after settling; constant alpha; same explicit scheme")
-        if self.alpha_used:
+        if self.alpha_used and not self.fit_csv:   # round trip: the fit must give back alpha
             out["alpha_used_per_s"] = self.alpha_used
             out["alpha_fit_rel_error"] = res["alpha_per_s"] / self.alpha_used - 1
+        elif self.alpha_used:
+            out["alpha_of_this_run_per_s"] = self.alpha_used
         self._fit = res
         return out
 

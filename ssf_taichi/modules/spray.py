@@ -57,32 +57,43 @@ class SprayParams:
         return self.rate_m3_s * max(0.0, min(t1, self.t_off_s) - max(t0, self.t_on_s))
 
 
-def first_hits(x, r, nozzle, n_rays: int, chunk: int = 256):
+def first_hits(x, r, nozzle, n_rays: int):
     """For rays at angles 2 pi k / n_rays from `nozzle`: index of the first grain hit (-1: none)
-    and the hit point (n_rays, 2)."""
+    and the hit point (n_rays, 2). Each grain is tested only against the rays inside the angle it
+    subtends (a few per grain), so the cost is O(N) rather than O(N n_rays)."""
     x = np.asarray(x, float)
     r = np.asarray(r, float)
-    if x.shape[1] != 2:
+    if x.ndim != 2 or x.shape[1] != 2:
         raise SSFInputError("spray ray casting is 2D only (discs in the x-z plane)")
     p = np.asarray(nozzle, float)
-    ang = 2 * np.pi * np.arange(n_rays) / n_rays
+    step = 2 * np.pi / n_rays
+    ang = step * np.arange(n_rays)
     dirs = np.stack([np.cos(ang), np.sin(ang)], 1)
     c = x - p
-    c2 = (c * c).sum(1)
+    dist = np.hypot(c[:, 0], c[:, 1])
+    ok = dist > r                                     # a grain around the nozzle is skipped
+    theta = np.arctan2(c[:, 1], c[:, 0])
+    half = np.arcsin(np.clip(r / np.where(ok, dist, 1.0), 0.0, 1.0))
+    k_lo = np.ceil((theta - half) / step).astype(np.int64)
+    k_hi = np.floor((theta + half) / step).astype(np.int64)
+    cnt = np.where(ok, np.maximum(k_hi - k_lo + 1, 0), 0)
+    gi = np.repeat(np.arange(len(x)), cnt)
+    k = k_lo[gi] + np.arange(len(gi)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    k %= n_rays
+    b = (dirs[k] * c[gi]).sum(1)                      # projection on the ray
+    h2 = (c[gi] ** 2).sum(1) - b * b                  # squared miss distance
+    rr = r[gi] ** 2
+    hit_ok = (h2 <= rr) & (b > 0)
+    t = np.where(hit_ok, b - np.sqrt(np.maximum(rr - h2, 0.0)), np.inf)
     hit = np.full(n_rays, -1)
-    dist = np.full(n_rays, np.inf)
-    for a in range(0, n_rays, chunk):
-        d = dirs[a:a + chunk]
-        b = d @ c.T                                   # (rays, N) projection on the ray
-        h2 = c2[None, :] - b * b                      # squared miss distance
-        ok = (h2 < r[None, :] ** 2) & (b > 0)
-        tt = np.where(ok, b - np.sqrt(np.maximum(r[None, :] ** 2 - h2, 0.0)), np.inf)
-        k = np.argmin(tt, axis=1)
-        best = tt[np.arange(len(d)), k]
-        found = np.isfinite(best)
-        hit[a:a + chunk] = np.where(found, k, -1)
-        dist[a:a + chunk] = best
-    pts = p + dirs * np.where(np.isfinite(dist), dist, 0.0)[:, None]
+    dist_hit = np.full(n_rays, np.inf)
+    if len(t):
+        order = np.lexsort((t, k))                    # by ray, nearest first
+        first = order[np.r_[True, k[order][1:] != k[order][:-1]]]
+        good = np.isfinite(t[first])
+        hit[k[first][good]] = gi[first][good]
+        dist_hit[k[first][good]] = t[first][good]
+    pts = p + dirs * np.where(np.isfinite(dist_hit), dist_hit, 0.0)[:, None]
     return hit, pts
 
 

@@ -153,14 +153,14 @@ class WaterModule(PhysicsModule):
     # -- kernel -------------------------------------------------------------------------
     @ti.func
     def _offer(self, i, j):
-        o = 0.0
+        o = ti.f64(0.0)  # typed: a bare 0.0 is float32 under --precision f32
         if self.D[i] > 0 and self.F[i] > 0:
             o = self.cap[j] * ti.min(1.0, self.F[i] / self.D[i])
         return o
 
     @ti.func
     def _accept(self, i, j):
-        a = 0.0
+        a = ti.f64(0.0)
         o = self._offer(i, j)
         if o > 0:
             a = o * ti.min(1.0, self.cap[j] / self.R[j])
@@ -168,7 +168,7 @@ class WaterModule(PhysicsModule):
 
     @ti.kernel
     def _step(self, dt: ti.f64, n_pairs: ti.i32, n_walls: ti.i32):
-        V0, kabs = self._V0, self._kabs
+        V0, kabs = ti.f64(self._V0), ti.f64(self._kabs)   # float64 even under --precision f32
         for i in range(self.n):
             self.is_wall[i] = 0
         for q in range(n_walls):
@@ -224,9 +224,9 @@ class WaterModule(PhysicsModule):
                 self.blocked[j] = 1
         for i in range(self.n):
             rest = self.F[i] - self.given[i]
-            s = 0.0
+            s = ti.f64(0.0)
             if self.blocked[i] == 0 and self.nb[i] > 0 and rest > 0:
-                s = self._f * rest / (self.nb[i] + 1)
+                s = ti.f64(self._f) * rest / (self.nb[i] + 1)
             self.share[i] = s
             self.dfree[i] -= self.given[i] + s * self.nb[i]
         for q in range(n_pairs):
@@ -239,7 +239,7 @@ class WaterModule(PhysicsModule):
 
     # -- host ---------------------------------------------------------------------------
     def _contacts(self, sim):
-        key = getattr(sim, "positions_version", None)
+        key = getattr(sim, "contacts_key", None)  # frozen beds: rebuild only after a change
         if key is None or key != self._cs_key:
             self.cs.build()
             self._cs_key = key
@@ -267,7 +267,8 @@ class WaterModule(PhysicsModule):
 
     def update(self, sim, t: float, dt_module: float) -> None:
         dt = self.p.step_s
-        n = int(math.floor((t - self.t_int) / dt + 1e-6))
+        # steps due by t; the engine calls a due update up to half a DEM step early
+        n = int(math.floor((t - self.t_int + 0.5 * sim.dt) / dt + 1e-9))
         if n <= 0 or self.n == 0:
             return
         self._contacts(sim)
