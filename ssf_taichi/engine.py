@@ -96,7 +96,7 @@ class Simulation:
             m.build(self)
         for m in model.modules:
             m.initialize(self)
-        self._next_update = {m.name: 0.0 for m in model.modules}
+        self._next_update = {m.name: (m.interval_s or 0.0) for m in model.modules}
 
     # -- set-up -------------------------------------------------------------------------
     def _load(self, model):
