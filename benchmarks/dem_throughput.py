@@ -34,15 +34,20 @@ def time_steps(sim, steps: int, repeats: int = 3) -> float:
     return best
 
 
-def bench_box(n: int, steps: int, settle_time: float, fused=None) -> dict:
+def bench_box(n: int, steps: int, settle_time: float, variants=((None, None),)) -> list:
     scene = load_scene("box")
     p = resolve_params(scene, {"n_particles": n, "settle_time": settle_time, "spacing": 1.01})
     setup = scene.build(p, Context(log=lambda s: None))
-    sim = Simulation(setup.model, fused=fused)
-    sec = time_steps(sim, steps)
-    return dict(case=f"box3d N={n}", particles=n, fused=sim.fused, s_per_step=sec,
-                steps_per_s=1 / sec, particle_steps_per_s=n / sec,
-                cells=sim.grid.n_cells, mem_MB=sim.nbytes() / 1e6)
+    rows = []
+    for fused, half in variants:
+        sim = Simulation(setup.model, fused=fused, half_pairs=half)
+        sec = time_steps(sim, steps)
+        kind = ("fused" if sim.fused else "parallel") + ("/half" if sim.half_pairs and not sim.fused else "")
+        rows.append(dict(case=f"box3d N={n}", particles=n, fused=sim.fused, kernel=kind, s_per_step=sec,
+                         steps_per_s=1 / sec, particle_steps_per_s=n / sec,
+                         cells=sim.grid.n_cells, mem_MB=sim.nbytes() / 1e6))
+        del sim
+    return rows
 
 
 def bench_drum2d(steps: int, fused=None) -> dict:
@@ -52,7 +57,8 @@ def bench_drum2d(steps: int, fused=None) -> dict:
     sim = Simulation(setup.model, fused=fused)
     sim.advance(int(0.2 / sim.dt))  # get the bed flowing
     sec = time_steps(sim, steps)
-    return dict(case="drum2d N=1137", particles=sim.n, fused=sim.fused, s_per_step=sec,
+    return dict(case="drum2d N=1137", particles=sim.n, fused=sim.fused,
+                kernel="fused" if sim.fused else "parallel", s_per_step=sec,
                 steps_per_s=1 / sec, particle_steps_per_s=sim.n / sec, cells=sim.grid.n_cells,
                 mem_MB=sim.nbytes() / 1e6)
 
@@ -67,17 +73,22 @@ def main(argv=None):
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--json", help="also write the figures to this JSON file")
+    ap.add_argument("--compare-kernels", action="store_true",
+                    help="3D beds also with the half-pair parallel and the serial fused kernels")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
     rows = []
     rows.append(bench_drum2d(a.drum_steps))
     rows.append(bench_drum2d(max(500, a.drum_steps // 5), fused=False))
+    variants = [(None, None)]
+    if a.compare_kernels:
+        variants += [(False, True), (True, True)]
     for n in a.sizes:
-        rows.append(bench_box(n, a.steps, a.settle_time))
+        rows += bench_box(n, a.steps, a.settle_time, variants)
     print(f"arch={a.arch} precision={a.precision} taichi={'.'.join(map(str, ti.__version__))}")
-    print(f"{'case':<16} {'kernel':<9} {'steps/s':>10} {'particle-steps/s':>17} {'cells':>9} {'MB':>7}")
+    print(f"{'case':<16} {'kernel':<14} {'steps/s':>10} {'particle-steps/s':>17} {'cells':>9} {'MB':>7}")
     for r in rows:
-        print(f"{r['case']:<16} {'fused' if r['fused'] else 'parallel':<9} {r['steps_per_s']:>10.4g} "
+        print(f"{r['case']:<16} {r['kernel']:<14} {r['steps_per_s']:>10.4g} "
               f"{r['particle_steps_per_s']:>17.4g} {r['cells']:>9d} {r['mem_MB']:>7.1f}")
     print("targets: drum2d >= 2e4 steps/s; box3d N=36000 >= 1.4e7 particle-steps/s")
     if a.json:

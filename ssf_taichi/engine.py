@@ -7,7 +7,8 @@ and geometry particles of `model`, the cell grid, and the fields of the model's 
 where v* is the lagged v(t-dt/2) or its predicted value at t (Material.velocity_estimate).
 Geometry particles sit at their prescribed positions at t with velocity (x(t+dt) - x(t)) / dt;
 they push grains and feel nothing. Every `check_every` steps (and at the end of each call) the
-guards run: NaN/inf, overlap above `overlap_limit` x diameter, kinetic-energy runaway, a particle
+guards run: NaN/inf, overlap above `overlap_limit` x contact distance (default 0.5: grains
+passing through each other; a grain pinched by a baffle carries 0.25), kinetic-energy runaway, a particle
 outside the grid box, and grid-cell overflow each raise `SimulationError` naming step, time and
 particle. `state()` returns numpy copies; `contact_stats()` the tangential viscous share.
 Small systems on the CPU run many steps in one serial kernel launch (`fused`), large ones one
@@ -31,7 +32,7 @@ FUSE_BELOW = 4000  # particles; below this the CPU runs fused serial step loops
 @ti.data_oriented
 class Simulation:
     def __init__(self, model, dt: float | None = None, unsafe: bool = False,
-                 fused: bool | None = None, check_every: int = 200, overlap_limit: float = 0.25,
+                 fused: bool | None = None, check_every: int = 200, overlap_limit: float = 0.5,
                  energy_limit_J: float | None = None, half_pairs: bool | None = None):
         self.model = model
         mat = model.material

@@ -20,7 +20,7 @@ from .material import Material
 from .walls import Rotation
 
 GRAVITY = 9.81
-SETTLED_OVERLAP_TOLERANCE = 0.25  # = Simulation's default overlap_limit
+SETTLED_OVERLAP_TOLERANCE = 0.5  # = Simulation's default overlap_limit
 
 
 @dataclass

@@ -240,9 +240,9 @@ def test_each_runtime_guard_names_step_time_and_particle():
     assert expect("NaN/inf").particle == 1
     sim.set_velocities(zero)
     x = x0.copy()
-    x[2] = x[1] + [0.6 * D_P, 0.0]                   # 40 % overlap
+    x[2] = x[1] + [0.4 * D_P, 0.0]                   # 60 % overlap (limit 0.5)
     sim.x.from_numpy(x)
-    assert expect("overlap 0.4").particle in (1, 2)
+    assert expect("overlap 0.6").particle in (1, 2)
     sim.x.from_numpy(x0)
     sim.set_velocities(np.full((3, 2), 50.0))
     expect("kinetic energy .* runaway limit", particle=False)
