@@ -26,7 +26,11 @@ from .errors import SimulationError
 from .grid import CellGrid
 from .material import choose_dt
 
-FUSE_BELOW = 4000  # particles; below this the CPU runs fused serial step loops
+# On the CPU the fused serial kernel (each pair once, no atomics) beat the 2-thread parallel
+# kernel at every size measured on the 2-core machine (benchmarks/dem_throughput.py:
+# 10k / 36k / 100k grains: 7.3 / 7.5 / 7.0 against 4.4 / 6.3 / 6.7 million particle-steps/s),
+# so it is the CPU default at any size; GPUs run the parallel kernel.
+FUSE_BELOW = 10 ** 9  # particles
 
 
 @ti.data_oriented
