@@ -40,13 +40,8 @@ __all__ = ["run_verify", "CASES", "default_out_dir"]
 
 
 def default_out_dir(root: str | Path = "outputs") -> Path:
-    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-    base = Path(root) / f"verify-{stamp}"
-    out, k = base, 1
-    while out.exists():
-        out = Path(f"{base}-{k}")
-        k += 1
-    return out
+    from ..io.output import default_out_dir as run_dir
+    return run_dir("verify", root)
 
 
 def _machine() -> str:
