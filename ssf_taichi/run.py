@@ -146,6 +146,8 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
         error = e
     except KeyboardInterrupt as e:
         error = e
+    except BaseException as e:  # a bug or a backend failure: record it, keep the outputs, re-raise
+        error = e
     finally:
         bar.close()
         movie_path = frames_w.close()
@@ -166,7 +168,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
         if error is None:
             summary["status"] = "completed"
         else:
-            summary["status"] = "failed" if isinstance(error, SimulationError) else "interrupted"
+            summary["status"] = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
             summary["error"] = str(error) or type(error).__name__
         writer.summary(summary)
         writer.close()

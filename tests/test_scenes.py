@@ -59,3 +59,29 @@ def test_box_from_particle_file(tmp_path, monkeypatch):
                      frames=0, movie="none", progress=False, log=lambda s: None)
     assert summ["particles"] == n
     assert summ["status"] == "completed"
+
+
+def test_unexpected_error_is_recorded_as_failed(tmp_path, monkeypatch):
+    """A non-simulation exception mid-run (a bug, a backend failure) keeps the outputs written so
+    far and leaves summary.json saying 'failed', never 'completed'."""
+    monkeypatch.setenv("SSF_CACHE", str(tmp_path / "cache"))
+    from ssf_taichi import analysis_run
+    from ssf_taichi.run import run_scene
+    calls = {"n": 0}
+    orig = analysis_run.RunAnalysis.sample
+
+    def flaky(self):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("backend went away")
+        return orig(self)
+
+    monkeypatch.setattr(analysis_run.RunAnalysis, "sample", flaky)
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="backend went away"):
+        run_scene("drum2d", {"n_particles": 60, "diameter": 0.12, "settle_time": 0.05},
+                  duration_s=0.01, out_dir=out, frames=0, movie="none", progress=False,
+                  log=lambda s: None)
+    data = json.loads((out / "summary.json").read_text())
+    assert data["status"] == "failed" and "backend went away" in data["error"]
+    assert (out / "metrics.csv").read_text().count("\n") == 3  # header + the two samples taken
