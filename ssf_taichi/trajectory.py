@@ -35,6 +35,22 @@ from .errors import SSFInputError
 from .modules.base import PhysicsModule
 
 
+def frozen_bed(x, modules, walls=(), radius=None, pad: float = 0.02, time_step_s: float = 1e-3):
+    """A FrozenSimulation of 2D wheat grains at positions x (N, 2) m with the given modules and
+    walls, in a box `pad` m around them, overlaps unchecked (tests and verification cases)."""
+    from .material import WHEAT
+    from .model import ModelBuilder
+    b = ModelBuilder(2, WHEAT)
+    b.add_grains(np.asarray(x, float), radius=radius)
+    for w in walls:
+        b.add_wall(w)
+    for m in modules:
+        b.add_module(m)
+    x = np.asarray(x, float)
+    return FrozenSimulation(b.finalize(x.min(0) - pad, x.max(0) + pad, check_overlap=False),
+                            time_step_s=time_step_s)
+
+
 @ti.data_oriented
 class FrozenSimulation(Simulation):
     def __init__(self, model, dt: float | None = None, unsafe: bool = False,

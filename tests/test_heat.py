@@ -13,7 +13,6 @@ import pytest
 
 from ssf_taichi.errors import SSFInputError, SimulationError
 from ssf_taichi.material import WHEAT
-from ssf_taichi.model import ModelBuilder
 from ssf_taichi.modules.heat import HeatModule, HeatParams, HeatSource
 from ssf_taichi.modules.history import ConstantT, StepT, TableT, ZERO_C_K, from_scene, table_from_csv
 from ssf_taichi.walls import DrumMantle, Plane, Rotation
@@ -25,15 +24,8 @@ A = 0.0146  # 1/s, Table 5.I at 34.7 degC
 
 
 def frozen(x, modules, walls=(), radius=None, pad=0.02):
-    from ssf_taichi.trajectory import FrozenSimulation
-    b = ModelBuilder(2, WHEAT)
-    b.add_grains(np.asarray(x, float), radius=radius)
-    for w in walls:
-        b.add_wall(w)
-    for m in modules:
-        b.add_module(m)
-    x = np.asarray(x, float)
-    return FrozenSimulation(b.finalize(x.min(0) - pad, x.max(0) + pad, check_overlap=False))
+    from ssf_taichi.trajectory import frozen_bed
+    return frozen_bed(x, modules, walls, radius=radius, pad=pad)
 
 
 def hex_patch(nx, ny, s=0.999 * D):

@@ -12,7 +12,6 @@ import pytest
 
 from ssf_taichi.errors import SSFInputError
 from ssf_taichi.material import WHEAT
-from ssf_taichi.model import ModelBuilder
 from ssf_taichi.modules.spray import SprayParams, deposit, surface_weights
 from ssf_taichi.modules.water import UL, WaterModule, WaterParams
 from ssf_taichi.walls import Plane
@@ -24,15 +23,8 @@ V0 = 2.0 * UL
 
 
 def frozen(x, modules, walls=(), pad=0.02):
-    from ssf_taichi.trajectory import FrozenSimulation
-    b = ModelBuilder(2, WHEAT)
-    b.add_grains(np.asarray(x, float))
-    for w in walls:
-        b.add_wall(w)
-    for m in modules:
-        b.add_module(m)
-    x = np.asarray(x, float)
-    return FrozenSimulation(b.finalize(x.min(0) - pad, x.max(0) + pad, check_overlap=False))
+    from ssf_taichi.trajectory import frozen_bed
+    return frozen_bed(x, modules, walls, pad=pad)
 
 
 def row(n, z=0.0):

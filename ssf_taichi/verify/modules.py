@@ -25,7 +25,6 @@ import time
 import numpy as np
 
 from ..material import WHEAT
-from ..model import ModelBuilder
 from ..walls import Plane
 from .common import CaseSkipped, case_result, fine_order, fmt, register
 from .report import loglog_plot
@@ -44,16 +43,8 @@ def _import(name):
 
 
 def _frozen(x, modules, walls=(), pad=0.02, time_step_s=1e-3):
-    from ..trajectory import FrozenSimulation
-    b = ModelBuilder(2, WHEAT)
-    b.add_grains(np.asarray(x, float))
-    for w in walls:
-        b.add_wall(w)
-    for m in modules:
-        b.add_module(m)
-    x = np.asarray(x, float)
-    return FrozenSimulation(b.finalize(x.min(0) - pad, x.max(0) + pad, check_overlap=False),
-                            time_step_s=time_step_s)
+    from ..trajectory import frozen_bed
+    return frozen_bed(x, modules, walls, pad=pad, time_step_s=time_step_s)
 
 
 def _timed_run(sim, first_s: float, total_s: float) -> float:
