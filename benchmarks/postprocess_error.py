@@ -22,6 +22,7 @@ import numpy as np
 
 
 def build(rpm, record):
+    from ssf_taichi.constants import THESIS_N_DRUM2D, THESIS_N_SPRAY_EXPERIMENT
     from ssf_taichi.drums import drum_model
     from ssf_taichi.material import WHEAT
     from ssf_taichi.modules.heat import HeatModule, HeatParams
@@ -29,9 +30,11 @@ def build(rpm, record):
     from ssf_taichi.modules.spray import SprayParams
     from ssf_taichi.modules.water import ProfileParams, WaterModule, WaterParams
     from ssf_taichi.trajectory import TrajectoryRecorder
-    b, (lo, hi) = drum_model(2, WHEAT, 0.3, 1137, rpm * 2 * math.pi / 60, log=lambda s: None)
+    n = THESIS_N_DRUM2D[(0.3, 0.33)]                       # 1137 grains (docs/model.md section 2.5)
+    b, (lo, hi) = drum_model(2, WHEAT, 0.3, n, rpm * 2 * math.pi / 60, log=lambda s: None)
     hp = HeatParams(wall=StepT(293.15, 313.15, 0.0), T_init_K=293.15, walls=("mantle",))
-    wp = WaterParams(spray=SprayParams(rate_m3_s=1.95e-6 * 1137 / 86051, walls=("mantle",)),
+    rate = 1.95e-6 * n / THESIS_N_SPRAY_EXPERIMENT[0.33]   # spray2d's rate (docs/model.md section 6.4)
+    wp = WaterParams(spray=SprayParams(rate_m3_s=rate, walls=("mantle",)),
                      nopass_walls=("mantle",), profile=ProfileParams(radius_m=0.15))
     mods = [HeatModule(hp), WaterModule(wp), TrajectoryRecorder(record)]
     for m in mods:

@@ -20,6 +20,7 @@ import json
 import time
 from pathlib import Path
 
+from ssf_taichi.constants import THESIS_N_DRUM2D
 from ssf_taichi.run import run_scene
 
 STUDIES = {
@@ -42,7 +43,8 @@ def main(argv=None):
     ap.add_argument("--rpm-rotations", type=float, default=1.0,
                     help="rotations for the rpm study (0.5 rpm is slow: 120 s per rotation)")
     ap.add_argument("--large-drum-rotations", type=float, default=1.0,
-                    help="rotation budget for D = 1.0 m (12634 grains; mixing needs ~10)")
+                    help=f"rotation budget for D = 1.0 m ({THESIS_N_DRUM2D[(1.0, 0.33)]} grains; "
+                         "mixing needs ~10)")
     ap.add_argument("--out", default="outputs/validate_drum2d")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--resume", action="store_true", help="reuse finished cases in --out")

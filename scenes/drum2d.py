@@ -6,17 +6,18 @@ two horizontal layers (lower half / upper half by count), then turned at `rpm`.
 Baffles: four straight plates normal to the wall, evenly spaced, one grain thick (about the
 5 mm plates of the thesis), `small` 5 cm (33% of R at D = 0.3 m) or `large` 10 cm (67% of R),
 built from overlapping geometry particles turning with the mantle.
-Particle counts: the thesis' N for (D, fill) when listed (SPEC section 2), otherwise the
-packing that reproduces them; `n_particles` > 0 overrides.
+Particle counts: the thesis' N for (D, fill) when listed (docs/model.md section 2.5, Table 2.2),
+otherwise the random-packing estimate of that section; `n_particles` > 0 overrides.
 Reports: entropy of mixing vs rotations, mixing time at S = 0.9, top-area/volume ratio
 (Eq. A4) and Froude number.
-stiffness_scale s (verification, issue 4): k_n x s and eta_n x sqrt(s), so the restitution is
-unchanged and the default dt (t_n/100) shrinks as 1/sqrt(s).
+stiffness_scale s (verification, docs/model.md section 1.6): k_n x s and eta_n x sqrt(s), so the
+restitution is unchanged and the default dt (t_n/100) shrinks as 1/sqrt(s).
 """
 import math
 
 from ssf_taichi.analysis import entropy_cell_size_2d, froude, top_area_volume_ratio
-from ssf_taichi.drums import drum_model, fill_count_2d
+from ssf_taichi.constants import PACKING_2D, THESIS_N_DRUM2D
+from ssf_taichi.drums import drum_model, particle_count_2d
 from ssf_taichi.errors import SSFInputError
 from ssf_taichi.io.render import View
 from ssf_taichi.material import WHEAT
@@ -42,15 +43,12 @@ DEFAULT_RUN = {"rotations": 3.0}
 SMOKE_TEST = {"set": {"n_particles": 120, "diameter": 0.15, "baffles": "small",
                       "baffle_length": 0.03, "settle_time": 0.2}, "duration_s": 0.02}
 
-THESIS_N = {(0.3, 0.2): 682, (0.3, 0.33): 1137, (0.3, 0.4): 1364, (0.148, 0.33): 277,
-            (0.15, 0.33): 277, (1.0, 0.33): 12634}
+#: the thesis' grain counts by (diameter m, fill) (docs/model.md section 2.5)
+THESIS_N = THESIS_N_DRUM2D
 
 
 def particle_count(D, eps, d=WHEAT.d_p):
-    for (dd, ee), n in THESIS_N.items():
-        if abs(dd - D) < 1e-9 and abs(ee - eps) < 1e-9:
-            return n
-    return fill_count_2d(D, eps, d)
+    return particle_count_2d(D, eps, d)
 
 
 def build(p, ctx):
@@ -70,7 +68,7 @@ def build(p, ctx):
     b.info["title"] = f"drum2d D={D} m fill={eps}"
     model = b.finalize(lo, hi)
     n = model.n_grains
-    bed_area = n * math.pi * mat.d_p ** 2 / 4 / 0.82
+    bed_area = n * math.pi * mat.d_p ** 2 / 4 / PACKING_2D    # for the entropy cells (section 3.2)
     results = {"froude": froude(omega, R)}
     if eps < 0.5:
         results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, eps)

@@ -6,9 +6,10 @@ lattice and settled, coloured in two horizontal layers (radial mixing) or two ax
 (axial mixing: y > 0 is colour 1), then turned.
 Baffles (height 2/3 R by default, geometry particles turning with the drum):
   straight: four plates normal to the mantle along the full length;
-  curved (SPEC Decision): four helical strips on the mantle, each turning a quarter turn over
-  the drum length; the thesis inclines this drum by 20 degrees, modelled by tilting gravity in
-  the drum frame (incline_deg < 0 means: 20 for curved baffles, 0 otherwise).
+  curved (a Decision, docs/model.md section 2.3): four helical strips on the mantle, each
+  turning a quarter turn over the drum length; the thesis inclines this drum by 20 degrees,
+  modelled by tilting gravity in the drum frame (incline_deg < 0 means: 20 for curved baffles,
+  0 otherwise).
 Rotation of grains (Eq. 3.5-3.7) is on by default for straight baffles, as in the thesis; with
 rotation the tangential stability limit sets a smaller default dt.
 Reports: radial entropy per axial slice and its mean vs rotations, axial concentration
@@ -20,7 +21,8 @@ import math
 import numpy as np
 
 from ssf_taichi.analysis import froude
-from ssf_taichi.drums import drum_model
+from ssf_taichi.constants import PACKING_3D, THESIS_N_DRUM3D
+from ssf_taichi.drums import drum_model, fill_count_3d
 from ssf_taichi.io.render import View
 from ssf_taichi.material import WHEAT
 from ssf_taichi.scene import Param, Setup
@@ -31,7 +33,8 @@ PARAMS = [
     Param("diameter", 0.3, "m", "drum diameter", lo=0.03, hi=3.0),
     Param("length", 0.2, "m", "drum length (axial)", lo=0.01, hi=3.0),
     Param("fill", 0.25, "-", "fill level (used when n_particles = 0)", lo=0.01, hi=1.0),
-    Param("n_particles", 36000, "-", "number of grains (0 = from fill at packing 0.6)", lo=0, hi=2000000),
+    Param("n_particles", THESIS_N_DRUM3D, "-", f"number of grains (0 = from fill at packing {PACKING_3D})",
+          lo=0, hi=2000000),
     Param("rpm", 1.0, "rpm", "rotation speed (thesis 0.5-2)", lo=-200.0, hi=200.0),
     Param("baffles", "none", "-", "drum internals", choices=("none", "straight", "curved")),
     Param("baffle_height", 0.0, "m", "radial baffle height; 0 = 2/3 R", lo=0.0, hi=1.5),
@@ -49,8 +52,8 @@ SMOKE_TEST = {"set": {"n_particles": 300, "diameter": 0.1, "length": 0.04, "baff
                       "settle_time": 0.15, "rpm": 10.0}, "duration_s": 0.01}
 
 
-def n_from_fill(D, L, eps, d, packing=0.6):
-    return int(round(packing * eps * math.pi * (D / 2) ** 2 * L / (math.pi * d ** 3 / 6)))
+def n_from_fill(D, L, eps, d, packing=PACKING_3D):
+    return fill_count_3d(D, L, eps, d, packing)
 
 
 def build(p, ctx):

@@ -1,4 +1,5 @@
-"""heat_drum2d: a static or mixed 2D drum bed heated or cooled through its wall (ch. 5, Figs. 5.5-5.6).
+"""heat_drum2d: a static or mixed 2D drum bed heated or cooled through its wall (ch. 5, Figs. 5.5-5.6;
+docs/model.md sections 5.1-5.2 and 5.4).
 
 The drum2d bed (D = 0.3 m, fill 0.33, settled, cached) starts at `T_bed`; the wall temperature
 follows a prescribed history: `T_wall_before` until `t_step`, then `T_wall` (a step up heats, a
@@ -19,7 +20,7 @@ import math
 
 import numpy as np
 
-from ssf_taichi.drums import drum_model, fill_count_2d
+from ssf_taichi.drums import drum_model, particle_count_2d
 from ssf_taichi.io.render import View
 from ssf_taichi.material import WHEAT
 from ssf_taichi.modules.heat import HeatModule, HeatParams
@@ -64,8 +65,7 @@ def DEFAULT_RUN(p):
 
 def build(p, ctx):
     D, eps = p["diameter"], p["fill"]
-    thesis = {(0.3, 0.33): 1137, (0.3, 0.2): 682, (0.3, 0.4): 1364}
-    n = p["n_particles"] or thesis.get((round(D, 6), round(eps, 6))) or fill_count_2d(D, eps, WHEAT.d_p)
+    n = p["n_particles"] or particle_count_2d(D, eps, WHEAT.d_p)
     omega = p["rpm"] * 2 * math.pi / 60
     b, (lo, hi) = drum_model(2, WHEAT, D, n, omega, seed=ctx.seed, settle_time_s=p["settle_time"],
                              log=ctx.log, dt=ctx.dt)

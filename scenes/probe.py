@@ -1,4 +1,5 @@
-"""probe: needle-probe measurement of the contact heat coefficient alpha (thesis ch. 5, Fig. 5.3).
+"""probe: needle-probe measurement of the contact heat coefficient alpha (thesis ch. 5, Fig. 5.3;
+docs/model.md section 5.3).
 
 A 2D bed of wheat grains (discs) in a cylinder of radius `cylinder_radius`, with the 2 mm pen of
 the needle probe at the centre. The pen is a fixed particle while the bed is dropped from a

@@ -7,7 +7,7 @@ show the nozzle) and onto the grains touching the wall (a share `wall_fraction`,
 The 2D spray rate is the experimental one scaled by N_model / N_experiment (1137/86051 at fill
 0.33 with 1.95 mL/s, 1364/102985 at 0.4 with 2.54 mL/s). Each grain absorbs up to V_abs0 at
 once and then at k_abs; free water FILLs neighbours' pores, then is shared equally at rate u
-(SPEC section 5; V_abs0 = 2 uL and k_abs = 0.002 uL/s are Decisions, overridable).
+(docs/model.md section 6; V_abs0 = 2 uL and k_abs = 0.002 uL/s are Decisions, overridable).
 Protocols: `continuous` (spraying 160 s, profiles at 40/80/120/160 s, Figs. 5.8, 5.11) and
 `spray_mix` (80 s spraying then mixing to 480 s; profiles at 80/180/240/480 s for fill 0.33,
 Fig. 5.9, and 80/150/300/480 s for 0.4, Fig. 5.12).
@@ -19,6 +19,7 @@ positions stored every 1 s).
 """
 import math
 
+from ssf_taichi.constants import THESIS_N_DRUM2D, THESIS_N_SPRAY_EXPERIMENT
 from ssf_taichi.drums import drum_model, fill_count_2d
 from ssf_taichi.errors import SSFInputError
 from ssf_taichi.io.render import View
@@ -30,8 +31,11 @@ from ssf_taichi.trajectory import TrajectoryRecorder, parse_floats, scene_simula
 
 NAME = "spray2d"
 DESCRIPTION = "Water sprayed onto a mixed 2D drum (ch. 5): moisture profiles, absorbed/free water."
-THESIS = {0.33: dict(n=1137, rate_mL_s=1.95, n_exp=86051, depths=4, mix_times=(80, 180, 240, 480)),
-          0.4: dict(n=1364, rate_mL_s=2.54, n_exp=102985, depths=5, mix_times=(80, 150, 300, 480))}
+#: the thesis' sprayed drums (D = 0.3 m) by fill level (docs/model.md section 6.4, Table 6.1)
+THESIS = {0.33: dict(n=THESIS_N_DRUM2D[(0.3, 0.33)], rate_mL_s=1.95, n_exp=THESIS_N_SPRAY_EXPERIMENT[0.33],
+                     depths=4, mix_times=(80, 180, 240, 480)),
+          0.4: dict(n=THESIS_N_DRUM2D[(0.3, 0.4)], rate_mL_s=2.54, n_exp=THESIS_N_SPRAY_EXPERIMENT[0.4],
+                     depths=5, mix_times=(80, 150, 300, 480))}
 PARAMS = [
     Param("fill", 0.33, "-", "fill level (thesis 0.33, 0.4)", lo=0.05, hi=0.6),
     Param("diameter", 0.3, "m", "drum diameter", lo=0.05, hi=3.0),
@@ -59,7 +63,8 @@ PARAMS = [
 
 #: small, fast variant used by the scene smoke test (tests/test_scenes.py)
 SMOKE_TEST = {"set": {"diameter": 0.06, "fill": 0.3, "n_particles": 25, "settle_time": 0.1,
-                      "spray_rate": 1.95, "n_experiment": 86051, "u": 5.0}, "duration_s": 0.5}
+                      "spray_rate": 1.95, "n_experiment": THESIS_N_SPRAY_EXPERIMENT[0.33], "u": 5.0},
+              "duration_s": 0.5}
 
 
 def DEFAULT_RUN(p):

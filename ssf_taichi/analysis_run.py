@@ -14,6 +14,7 @@ import numpy as np
 
 from .analysis import (axial_profile, entropy_3d_slices, entropy_of_mixing, fit_dispersion,
                        mixing_time, rotations_to_mixed)
+from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import render, scalar_colors, tag_colors
 
@@ -88,12 +89,12 @@ class RunAnalysis:
         ent = w.column("entropy")
         xs, xlabel = (rot, "rotations (-)") if np.isfinite(rot).any() else (w.column("time_s"), "time (s)")
         if np.isfinite(ent).any():
-            mt = mixing_time(xs, ent, 0.9) if np.isfinite(rot).any() else None
+            mt = mixing_time(xs, ent, MIXED_ENTROPY) if np.isfinite(rot).any() else None
             res["mixing_time_rotations"] = mt
             res["final_entropy"] = float(ent[np.isfinite(ent)][-1])
             plots.plot_series(w.dir / "plots" / "entropy.png", xs, {"entropy of mixing": ent},
                               xlabel, "S (-)", f"{self.setup.model.info.get('title', '')} entropy of mixing",
-                              hline=0.9)
+                              hline=MIXED_ENTROPY)
         vs = w.column("viscous_share")
         if np.isfinite(vs).any():
             res["viscous_share_mean"] = float(np.nanmean(vs))
@@ -110,7 +111,7 @@ class RunAnalysis:
                 D = fit_dispersion([c + L / 2 for _, c, _ in use], [C for _, _, C in use],
                                    [n for n, _, _ in use], L, slice_width_m=L / ax["n_slices"])
                 res["dispersion_m2_per_rev"] = float(D)
-                res["rotations_to_axial_mixed"] = (float(rotations_to_mixed(D, L, 0.9, ax["n_slices"]))
+                res["rotations_to_axial_mixed"] = (float(rotations_to_mixed(D, L, MIXED_ENTROPY, ax["n_slices"]))
                                                    if D > 0 else None)
             else:
                 res["dispersion_m2_per_rev"] = None

@@ -1,4 +1,4 @@
-"""Geometry-particle arrays for drum internals (SPEC section 2).
+"""Geometry-particle arrays for drum internals (docs/model.md section 2.3).
 
 Contract: functions return reference positions (m, shape (M, dim)) of overlapping geometry
 particles at t = 0 in the drum frame (2D: (x, z) about the drum centre; 3D: drum axis along y,
@@ -7,9 +7,9 @@ smooth to within a small fraction of d. Shapes:
   - straight baffles: `n` plates normal to the mantle, evenly spaced in angle starting at the
     top (angle pi/2), reaching from the wall inwards by `height`, one particle thick (about
     the 5 mm plates of ch. 2); 3D plates run the full drum length.
-  - curved baffles (ch. 3, SPEC Decision): a helical strip on the mantle of radial height
-    `height` whose angular position turns by `twist` (default a quarter turn) over the drum
-    length, i.e. theta(y) = theta0 + twist * (y / L + 1/2).
+  - curved baffles (ch. 3, a Decision, docs/model.md section 2.3): a helical strip on the
+    mantle of radial height `height` whose angular position turns by `twist` (default a quarter
+    turn) over the drum length, i.e. theta(y) = theta0 + twist * (y / L + 1/2).
 """
 from __future__ import annotations
 

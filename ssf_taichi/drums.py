@@ -4,7 +4,9 @@ Contract: `drum2d_model(...)` and `drum3d_model(...)` return (Model, info) for a
 diameter D (m) filled with n grains, settled at rest (cached) and coloured in two halves, then
 set turning at omega (rad/s). Baffles are geometry particles rotating with the mantle. In 3D
 the drum axis is y; an inclined drum (ch. 3) is modelled in the drum frame by tilting gravity
-by `incline_rad` about x, so the mantle and end plates stay axis-aligned.
+by `incline_rad` about x, so the mantle and end plates stay axis-aligned (docs/model.md
+sections 2.3-2.4). Grain counts: `particle_count_2d`, `fill_count_2d`, `fill_count_3d`
+(docs/model.md section 2.5).
 """
 from __future__ import annotations
 
@@ -13,17 +15,31 @@ import math
 import numpy as np
 
 from . import baffles, fill
-from .model import GRAVITY, ModelBuilder
+from .constants import GRAVITY, PACKING_2D, PACKING_3D, thesis_n_drum2d
+from .model import ModelBuilder
 from .settle import layer_tags, settle
 from .walls import DrumMantle, Plane, Rotation
 
 
-def fill_count_2d(D: float, eps: float, d: float, packing: float = 0.82) -> int:
-    """Grains (discs of diameter d) filling a fraction eps of a 2D drum of diameter D at a
-    random-close packing fraction (area) `packing` (0.82 reproduces the thesis' N = 1137 at
-    D = 0.3 m, eps = 0.33)."""
+def fill_count_2d(D: float, eps: float, d: float, packing: float = PACKING_2D) -> int:
+    """Grains (discs of diameter d) filling a fraction eps of a 2D drum of diameter D at the
+    area packing fraction `packing` (docs/model.md section 2.5: 0.82, a random close packing of
+    discs; it gives 1014 grains at D = 0.3 m, eps = 0.33, where the thesis used 1137)."""
     area = eps * math.pi * (D / 2) ** 2
     return int(round(packing * area / (math.pi * d * d / 4)))
+
+
+def fill_count_3d(D: float, L: float, eps: float, d: float, packing: float = PACKING_3D) -> int:
+    """Grains (spheres of diameter d) filling a fraction eps of a 3D drum of diameter D and
+    length L at the volume packing fraction `packing` (docs/model.md section 2.5: 0.6; it gives
+    34424 grains for the thesis' drum, D 0.3 m, L 0.2 m, eps 0.25, where the thesis used 36000)."""
+    return int(round(packing * eps * math.pi * (D / 2) ** 2 * L / (math.pi * d ** 3 / 6)))
+
+
+def particle_count_2d(D: float, eps: float, d: float) -> int:
+    """The thesis' count for a listed 2D drum (D m, fill eps), else `fill_count_2d`
+    (docs/model.md section 2.5)."""
+    return thesis_n_drum2d(D, eps) or fill_count_2d(D, eps, d)
 
 
 def _builder(dim, material, omega, R, geom, incline_rad=0.0, L=None):

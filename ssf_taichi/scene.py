@@ -1,18 +1,23 @@
 """Scene files: documented, overridable parameters and the set-up they build.
 
-Contract: a scene is a Python file in `scenes/` (or any path) defining
+Contract: a scene is a module of the `scenes` package (built in: `import scenes.drum2d`) or a
+Python file anywhere (a user's own scene, given by its path), defining
   NAME: str, DESCRIPTION: str, PARAMS: list[Param],
   DEFAULT_RUN: dict with 'rotations' or 'duration_s' (or a function of p returning one),
   build(p: dict, ctx: Context) -> Setup
 `p` holds every parameter (defaults overridden by `--set KEY=VALUE`), parsed and range-checked;
 an unknown key or bad value raises SSFInputError naming the key and what is allowed. `build`
 returns a `Setup` whose Model is ready to run (settled, coloured). The package never imports
-scenes at import time: `load_scene` finds them by name or path.
+scenes at import time: `load_scene(name)` imports the built-in scene `scenes.<name>` by module
+name, or loads a `.py` file by path; directories named in the environment variable SSF_SCENES
+(os.pathsep-separated) add scene files found by name, and take precedence over built-ins.
 """
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
+import pkgutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -124,46 +129,77 @@ class Setup:
     simulation: Callable | None = None
 
 
+#: the package holding the built-in scenes (top-level `scenes/` of the repository)
+BUILTIN_PACKAGE = "scenes"
+
+
 def scene_dirs() -> list[Path]:
-    dirs = []
-    if os.environ.get("SSF_SCENES"):
-        dirs.append(Path(os.environ["SSF_SCENES"]))
-    dirs.append(Path(__file__).resolve().parent.parent / "scenes")
-    dirs.append(Path.cwd() / "scenes")
+    """Directories of user scene files named in SSF_SCENES (os.pathsep-separated), existing only."""
+    raw = os.environ.get("SSF_SCENES", "")
     out = []
-    for d in dirs:
-        if d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
+    for part in raw.split(os.pathsep):
+        d = Path(part) if part else None
+        if d is not None and d.is_dir() and d.resolve() not in [o.resolve() for o in out]:
             out.append(d)
     return out
 
 
-def available_scenes() -> dict[str, Path]:
-    found = {}
+def builtin_scenes() -> list[str]:
+    """Names of the modules of the built-in `scenes` package (empty if it is not importable)."""
+    try:
+        pkg = importlib.import_module(BUILTIN_PACKAGE)
+    except ModuleNotFoundError as e:
+        if e.name != BUILTIN_PACKAGE:
+            raise
+        return []
+    return sorted(m.name for m in pkgutil.iter_modules(pkg.__path__)
+                  if not m.ispkg and not m.name.startswith("_"))
+
+
+def available_scenes() -> dict[str, str]:
+    """Scene name -> where it is loaded from: a scene file path (SSF_SCENES directories, which
+    take precedence) or the module name `scenes.<name>` of a built-in scene."""
+    found: dict[str, str] = {}
     for d in scene_dirs():
         for f in sorted(d.glob("*.py")):
             if not f.name.startswith("_"):
-                found.setdefault(f.stem, f)
+                found.setdefault(f.stem, str(f))
+    for name in builtin_scenes():
+        found.setdefault(name, f"{BUILTIN_PACKAGE}.{name}")
     return found
 
 
+def _load_file(path: Path):
+    spec = importlib.util.spec_from_file_location(f"ssf_scene_{path.stem}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def load_scene(name_or_path: str):
+    """The scene module for a name from `available_scenes()` or a path to a `.py` scene file."""
     p = Path(name_or_path)
-    if p.suffix == ".py" and p.exists():
-        path = p
+    if p.suffix == ".py":
+        if not p.is_file():
+            raise SSFInputError(f"scene file {name_or_path!r} does not exist; give an existing .py "
+                                f"file or one of: {', '.join(sorted(available_scenes())) or '(none found)'}")
+        mod, where = _load_file(p), p
     else:
         scenes = available_scenes()
         if name_or_path not in scenes:
             raise SSFInputError(f"unknown scene {name_or_path!r}; available: "
                                 f"{', '.join(sorted(scenes)) or '(none found)'} (or a path to a .py file)")
-        path = scenes[name_or_path]
-    spec = importlib.util.spec_from_file_location(f"ssf_scene_{path.stem}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+        src = scenes[name_or_path]
+        if src.endswith(".py"):
+            mod, where = _load_file(Path(src)), Path(src)
+        else:
+            mod = importlib.import_module(src)
+            where = Path(mod.__file__)
     for attr in ("PARAMS", "build"):
         if not hasattr(mod, attr):
-            raise SSFInputError(f"scene file {path} lacks {attr}")
-    mod.NAME = getattr(mod, "NAME", path.stem)
-    mod.PATH = path
+            raise SSFInputError(f"scene file {where} lacks {attr}")
+    mod.NAME = getattr(mod, "NAME", where.stem)
+    mod.PATH = where
     return mod
 
 

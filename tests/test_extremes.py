@@ -1,4 +1,5 @@
-"""Extreme cases and run-time guards (issue 4): each either runs stably or is refused cleanly.
+"""Extreme cases and run-time guards (docs/model.md sections 1.6 and 1.8): each either runs stably
+or is refused cleanly.
 
 Behaviour documented here:
 - Froude >= 1 (drum2d D 0.15 m at 120 rpm, Fr = 1.2): the grains centrifuge onto the mantle and

@@ -1,4 +1,4 @@
-"""Heat conduction module (SPEC section 4, thesis ch. 5) on tiny frozen beds.
+"""Heat conduction module (docs/model.md section 5, thesis ch. 5) on tiny frozen beds.
 
 Frozen beds (trajectory.FrozenSimulation) keep the contact set fixed and run no DEM kernel, so
 the explicit heat update can be compared with closed forms:

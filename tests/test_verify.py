@@ -1,4 +1,5 @@
-"""The work-precision report (`python -m ssf_taichi verify`, issue 4) on its cheapest sweep.
+"""The work-precision report (`python -m ssf_taichi verify`; docs/model.md sections 1, 5 and 6) on
+its cheapest sweep.
 
 `run_verify(smoke=True, cases=[...])` runs the collision case with four dt values (t_n/25 ..
 t_n/200, 32 contact phases each, default 'predicted' estimate) and writes the report. Stated

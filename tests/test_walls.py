@@ -1,4 +1,5 @@
-"""Walls and prescribed-motion geometry particles (SPEC section 1, thesis Eq. 3.3-3.4).
+"""Walls and prescribed-motion geometry particles (docs/model.md sections 2.1 and 2.3, thesis
+Eq. 3.3-3.4).
 
 - `DrumMantle.query` (2D and 3D, tilted axis, both senses of rotation): gap, inward normal,
   and the wall velocity at the foot point equal to omega x r, of magnitude |omega| R, tangent

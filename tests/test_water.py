@@ -1,4 +1,4 @@
-"""Sprayed-water module (SPEC section 5, thesis ch. 5) on tiny frozen beds.
+"""Sprayed-water module (docs/model.md section 6, thesis ch. 5) on tiny frozen beds.
 
 Grains in a row touching their neighbours (A - B - C ...) with hand-set absorbed and free
 volumes, k_abs = 0 where the arithmetic should stay exact, one water step (u = 1/s, dt_w = 1 s:

@@ -1,4 +1,5 @@
-"""Axial mixing in a 3D drum: slice profiles, Fick/Hogg dispersion model, extrapolation (ch. 3).
+"""Axial mixing in a 3D drum: slice profiles, Fick/Hogg dispersion model, extrapolation (ch. 3;
+docs/model.md section 4).
 
 Contract
 --------
@@ -33,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import brentq, least_squares
 
+from ..constants import MIXED_ENTROPY
 from .entropy import _two_fraction
 
 __all__ = [
@@ -280,7 +282,7 @@ def axial_entropy(C, weights=None) -> float:
     return float(np.sum(w * _two_fraction(C)) / np.sum(w) / s0)
 
 
-def rotations_to_mixed(D, length_m, threshold=0.9, n_slices=DEFAULT_N_SLICES, n_terms=9) -> float:
+def rotations_to_mixed(D, length_m, threshold=MIXED_ENTROPY, n_slices=DEFAULT_N_SLICES, n_terms=9) -> float:
     """Rotations for the predicted axial profile to reach an axial entropy of ``threshold``.
 
     The profile of Eq. 10 is averaged exactly over ``n_slices`` equal slices, the axial entropy

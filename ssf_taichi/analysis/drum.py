@@ -1,4 +1,5 @@
-"""Bed geometry and operating numbers of a partly filled rotating drum (thesis ch. 2, Appendix).
+"""Bed geometry and operating numbers of a partly filled rotating drum (thesis ch. 2, Appendix;
+docs/model.md section 3.3).
 
 Contract
 --------
@@ -19,6 +20,8 @@ from __future__ import annotations
 import math
 
 from scipy.optimize import brentq
+
+from ..constants import GRAVITY
 
 __all__ = ["fill_angle", "top_area_volume_ratio", "froude", "bed_height"]
 
@@ -94,8 +97,8 @@ def top_area_volume_ratio(radius_m, eps) -> float:
     return 4.0 / r * math.sin(theta / 2.0) / _theta_minus_sin(theta)
 
 
-def froude(omega_rad_s, radius_m, g=9.81) -> float:
-    """Froude number ``Fr = omega^2 R / g`` (-).
+def froude(omega_rad_s, radius_m, g=GRAVITY) -> float:
+    """Froude number ``Fr = omega^2 R / g`` (-) (thesis ch. 3; docs/model.md section 3.3).
 
     Parameters
     ----------
@@ -104,7 +107,7 @@ def froude(omega_rad_s, radius_m, g=9.81) -> float:
     radius_m : float
         Drum radius in m (> 0).
     g : float
-        Gravitational acceleration in m/s^2 (> 0).
+        Gravitational acceleration in m/s^2 (> 0); default ``constants.GRAVITY`` = 9.81.
     """
     r = _check_radius(radius_m)
     if not g > 0:

@@ -1,4 +1,5 @@
-"""Entropy of mixing of two coloured fractions on a grid of cells (thesis Eq. 2.5/2.6, 3.11, 4.7).
+"""Entropy of mixing of two coloured fractions on a grid of cells (thesis Eq. 2.5/2.6, 3.11, 4.7;
+docs/model.md section 3).
 
 Contract
 --------
@@ -23,6 +24,8 @@ about 100 cells across the 2D drum and about 40 particles per occupied cell
 from __future__ import annotations
 
 import numpy as np
+
+from ..constants import MIXED_ENTROPY
 
 __all__ = [
     "entropy_of_mixing",
@@ -219,7 +222,7 @@ def entropy_3d_slices(pos, tag, cell_size, n_slices, axis=1, axis_range=None, or
     return per_slice, mean
 
 
-def mixing_time(rotations, entropy, threshold=0.9):
+def mixing_time(rotations, entropy, threshold=MIXED_ENTROPY):
     """Rotations at which the entropy first reaches ``threshold``, linearly interpolated.
 
     Parameters

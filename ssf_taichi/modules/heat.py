@@ -1,8 +1,9 @@
-"""Heat conduction between contacting particles and from the wall (SPEC section 4, thesis ch. 5).
+"""Heat conduction between contacting particles and from the wall (docs/model.md section 5, thesis ch. 5).
 
 Contract: `HeatModule(params, T0_K=None)` is a PhysicsModule named 'heat'. Its fields exist only
 once a scene has added it (`ModelBuilder.add_module`) and the Simulation calls `build`; they are
-float64 whatever the DEM precision (float32 cannot hold 1e-6 K increments on 300 K, SPEC s. 1):
+float64 whatever the DEM precision (float32 cannot hold 1e-6 K increments on 300 K,
+docs/model.md section 5.2):
   T (N,) K          particle temperatures,
   dT, asum (N,)     increment and sum of coefficients (1/s) of the current step (work buffers),
   src (N,) K/s      prescribed heating rates (HeatSource; the needle-probe pen).
@@ -11,7 +12,8 @@ explicit Eq. 5.3/5.4 (+ Eq. 5.7 for sources):
   T_i += [sum_contacts alpha(T_i,T_j) (T_j - T_i) + sum_wall alpha_wall (T_wall(t0) - T_i) + s_i] dt_h
 on the contact set of the current DEM state (ContactSet), every increment computed from the old
 temperatures (double buffered: the result does not depend on particle order).
-alpha(T_i, T_j) = alpha0 + slope ((T_i + T_j)/2 - T_ref)  (SPEC: 0.0113 + 9e-5 (T - 273.15 K) 1/s).
+alpha(T_i, T_j) = alpha0 + slope ((T_i + T_j)/2 - T_ref)  (thesis Eq. 7.8, docs/model.md section 5.1:
+0.0113 + 9e-5 (T - 273.15 K) 1/s).
 Stability: dt_h * sum(alpha) < 1 for every particle, checked a priori at build (densest packing
 of equal spheres at the hottest temperature in play; SSFInputError) and exactly on each step
 (SimulationError; the refused step leaves T unchanged). Both name dt_h and its allowed range.

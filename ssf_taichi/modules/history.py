@@ -1,4 +1,4 @@
-"""Prescribed wall-temperature histories T_wall(t) for the heat module (SPEC section 4).
+"""Prescribed wall-temperature histories T_wall(t) for the heat module (docs/model.md section 5.4).
 
 Contract: a history is a frozen dataclass, kelvin inside the code (scene files convert degC):
   `history(t_s) -> float`  wall temperature (K) at time t (s),

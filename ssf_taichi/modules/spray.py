@@ -1,4 +1,4 @@
-"""Where sprayed water lands (SPEC section 5, thesis ch. 5 "Spray"): 2D ray casting, numpy only.
+"""Where sprayed water lands (docs/model.md section 6.3, thesis ch. 5): 2D ray casting, numpy only.
 
 Contract:
   `SprayParams` (frozen): rate, on/off times, nozzle position, rays and the wall share.

@@ -1,4 +1,4 @@
-"""Sprayed water: absorption and transfer of free surface water (SPEC section 5, thesis ch. 5).
+"""Sprayed water: absorption and transfer of free surface water (docs/model.md section 6, thesis ch. 5).
 
 Contract: `WaterModule(params)` is a PhysicsModule named 'water'; its fields exist only once a
 scene has added it, all float64 (m^3) whatever the DEM precision:
@@ -49,7 +49,8 @@ class ProfileParams:
 
 @dataclass(frozen=True)
 class WaterParams:
-    """V_abs0_m3: absorption volume filled at once, m^3 per grain (**Decision** 2.0e-9, SPEC s. 5).
+    """V_abs0_m3: absorption volume filled at once, m^3 per grain (**Decision** 2.0e-9,
+    docs/model.md section 6.1).
     k_abs_m3_s: absorption rate beyond it, m^3/s (**Decision** 2.0e-12). u_per_s: transfer rate,
     1/s (thesis 1). dt_w_s: water step, s (None: 1/u, the thesis). contact_gap_m: surface gap
     below which grains are neighbours, m. nopass_walls: names of walls whose contact grains pass
@@ -318,7 +319,7 @@ class WaterModule(PhysicsModule):
                    mean_per_grain_uL=float((va + vf).mean() / UL) if self.n else None,
                    grains_above_V_abs0=int(((va + vf) > self.p.V_abs0_m3).sum()),
                    parameters=self.p.describe(),
-                   parameter_note="V_abs0 and k_abs are SPEC section 5 Decisions (the thesis shows "
+                   parameter_note="V_abs0 and k_abs are Decisions, docs/model.md section 6.1 (the thesis shows "
                                   "them only as a plot, Fig. 5.7); override them in the scene",
                    profiles={f"{t:g}": s for t, s in sorted(self.snapshots.items())})
         return out

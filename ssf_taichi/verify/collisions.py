@@ -1,4 +1,4 @@
-"""Case family: binary collisions against the linear spring-dashpot solution (SPEC section 1).
+"""Case family: binary collisions against the linear spring-dashpot solution (docs/model.md section 1.2).
 
 Systems: one 2D simulation without gravity holds M independent head-on grain pairs
 (m_eff = m/2) and M grains flying into a Plane wall (m_eff = m), all at normal approach speed

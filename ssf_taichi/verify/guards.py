@@ -45,7 +45,7 @@ def guards_case(ctx) -> dict:
         msg = str(e)
     res = case_result(
         "Time-step guards",
-        "SPEC section 1: t_n and e from the analytic spring-dashpot solution; explicit viscous "
+        "docs/model.md sections 1.2 and 1.6: t_n and e from the analytic spring-dashpot solution; explicit viscous "
         "friction stable for lambda dt < 2, lambda = gamma (sum 1/m + sum R^2/I).",
         "none (tabulation)")
     res["tables"].append(dict(

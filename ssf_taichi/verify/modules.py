@@ -1,4 +1,4 @@
-"""Case family: the scalar-field modules (SPEC sections 4-5): heat exchange and water balance.
+"""Case family: the scalar-field modules (docs/model.md sections 5-6): heat exchange and water balance.
 
 Both cases run on frozen beds (ssf_taichi.trajectory.FrozenSimulation: the grains do not move
 and no DEM kernel runs), so the error measured is the module's own.
@@ -8,7 +8,7 @@ the pair's mean temperature is conserved, so alpha is constant and the exact sol
 dT(t) = dT0 exp(-2 alpha(T_mean) t); the explicit update gives dT0 (1 - 2 alpha dt_h)^n, a
 first-order error -2 alpha^2 t dt_h. Knob: the heat step dt_h, and the DEM precision (f32/f64;
 the module keeps T in float64 whatever it is). A numpy emulation shows what a float32
-temperature field updated at the DEM step would do (SPEC section 1: increments of ~1e-6 K on
+temperature field updated at the DEM step would do (docs/model.md section 5.2: increments of ~1e-6 K on
 300 K are below half a float32 ulp and are lost).
 Water (a hex patch of grains on a floor, sprayed from above for the whole run): water is
 conserved exactly by construction, so the reference is the sprayed volume rate x t (analytic);

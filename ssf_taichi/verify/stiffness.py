@@ -6,7 +6,7 @@ parameter stiffness_scale s: k_n x s, eta_n x sqrt(s) (the restitution stays the
 default dt follows the contact time, dt ~ 1/sqrt(s), so run time grows as sqrt(s).
 Measured: settled bed (before turning): top height (95th percentile of z + r above the drum
 bottom), centroid height, mean and max grain-grain overlap / d, contacts per grain; while
-turning: the entropy-of-mixing curve S(rotations) (the scene's cell size, SPEC section 3, on a
+turning: the entropy-of-mixing curve S(rotations) (the scene's cell size, docs/model.md section 3.2, on a
 grid fixed to the drum).
 Reference: there is none in closed form; the numbers are compared with the thesis stiffness
 (s = 1) and, as a noise floor, with the same stiffness and another packing seed (the mixing
