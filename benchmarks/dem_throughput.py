@@ -1,22 +1,34 @@
-"""DEM throughput: particle-steps/s on settled 3D box beds and steps/s on drum2d (N = 1137).
+"""DEM throughput on the CPU (or a GPU): every speed figure of the README comes from here.
 
-Targets on the 2-core CPU (issue 2): >= 1.4e7 particle-steps/s on the dense 36k bed and
->= 2e4 steps/s for drum2d N = 1137. JIT compilation is excluded (warm-up first, ti.sync()
-before the clock stops); settling is excluded (beds are settled once and cached).
+Cases (JIT compilation excluded: warm-up first, ti.sync() before the clock stops; settling
+excluded: beds are settled once and cached; guards included as in a real run):
+  drum2d     the thesis' 2D drum, D 0.3 m, fill 0.33, N = 1137, 5 rpm: steps/s,
+  box3d N    settled dense 3D box beds of N grains: particle-steps/s (grains x steps / s),
+             ns per particle-step, bytes per grain, neighbour-list builds per 1000 steps,
+  drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
+             wall time per drum rotation (--drum3d),
+  breakdown  time per step of drum2d split into list/grid rebuild, force terms and integration
+             (--breakdown).
+Particle-steps count grains only; geometry particles (baffles) are reported separately.
 
-    python benchmarks/dem_throughput.py                 # 10k, 36k, 100k beds + drum2d
-    python benchmarks/dem_throughput.py --sizes 10000 --steps 200 --arch cpu
+    python benchmarks/dem_throughput.py                          # drum2d + 10k/36k/100k boxes, both kernels
+    python benchmarks/dem_throughput.py --sizes 10000 36000 100000 1000000 --precision f32
+    python benchmarks/dem_throughput.py --drum3d --breakdown --sizes
+    python benchmarks/dem_throughput.py --arch cuda --sizes 100000 1000000
+Targets (2-core CPU): drum2d >= 2e4 steps/s; cost per particle-step flat within 20 % from 1e4
+to 1e6 grains, 1e6 grains in 2 GB; thesis drum3d <= 20 min per rotation; the 36k box against
+LAMMPS is benchmarks/peer_lammps.py.
 """
-from __future__ import annotations
 
 import argparse
 import json
+import math
 import time
 
 import taichi as ti
 
 from ssf_taichi import runtime
-from ssf_taichi.engine import Simulation
+from ssf_taichi.engine import KERNELS, Simulation
 from ssf_taichi.scene import Context, load_scene, resolve_params
 
 
@@ -34,33 +46,93 @@ def time_steps(sim, steps: int, repeats: int = 3) -> float:
     return best
 
 
-def bench_box(n: int, steps: int, settle_time: float, variants=((None, None),)) -> list:
+def _row(case, sim, sec, steps_timed):
+    b0 = sim.nl.builds[None]
+    return dict(case=case, grains=sim.n, geometry=sim.ng, kernel=sim.kernel, s_per_step=sec,
+                steps_per_s=1 / sec, particle_steps_per_s=sim.n / sec,
+                ns_per_particle_step=1e9 * sec / max(sim.n, 1),
+                bytes_per_grain=sim.nbytes() / max(sim.n, 1), mem_MB=sim.nbytes() / 1e6,
+                builds=int(b0), steps=int(sim.step_count))
+
+
+def bench_box(n: int, steps: int, settle_time: float, kernels, skin=None) -> list:
     scene = load_scene("box")
     p = resolve_params(scene, {"n_particles": n, "settle_time": settle_time, "spacing": 1.01})
     setup = scene.build(p, Context(log=lambda s: None))
     rows = []
-    for fused, half in variants:
-        sim = Simulation(setup.model, fused=fused, half_pairs=half)
+    for k in kernels:
+        sim = Simulation(setup.model, kernel=k, skin=skin)
         sec = time_steps(sim, steps)
-        kind = ("fused" if sim.fused else "parallel") + ("/half" if sim.half_pairs and not sim.fused else "")
-        rows.append(dict(case=f"box3d N={n}", particles=n, fused=sim.fused, kernel=kind, s_per_step=sec,
-                         steps_per_s=1 / sec, particle_steps_per_s=n / sec,
-                         cells=sim.grid.n_cells, mem_MB=sim.nbytes() / 1e6))
+        rows.append(_row(f"box3d N={n}", sim, sec, steps))
         del sim
     return rows
 
 
-def bench_drum2d(steps: int, fused=None) -> dict:
+def _drum2d(kernel=None, skin=None):
     scene = load_scene("drum2d")
     p = resolve_params(scene, {"rpm": 5.0})
     setup = scene.build(p, Context(log=lambda s: None))
-    sim = Simulation(setup.model, fused=fused)
+    sim = Simulation(setup.model, kernel=kernel, skin=skin)
     sim.advance(int(0.2 / sim.dt))  # get the bed flowing
-    sec = time_steps(sim, steps)
-    return dict(case="drum2d N=1137", particles=sim.n, fused=sim.fused,
-                kernel="fused" if sim.fused else "parallel", s_per_step=sec,
-                steps_per_s=1 / sec, particle_steps_per_s=sim.n / sec, cells=sim.grid.n_cells,
-                mem_MB=sim.nbytes() / 1e6)
+    return sim
+
+
+def bench_drum2d(steps: int, kernel=None, skin=None) -> dict:
+    sim = _drum2d(kernel, skin)
+    return _row("drum2d N=1137", sim, time_steps(sim, steps), steps)
+
+
+def bench_drum3d(steps: int, kernel=None) -> dict:
+    scene = load_scene("drum3d")
+    p = resolve_params(scene, {"baffles": "straight", "rpm": 2.0})
+    setup = scene.build(p, Context(log=print))
+    sim = Simulation(setup.model, kernel=kernel)
+    sim.advance(200)
+    sec = time_steps(sim, steps, repeats=2)
+    row = _row("drum3d thesis (straight, spin, 2 rpm)", sim, sec, steps)
+    steps_per_rot = (2 * math.pi / abs(setup.omega)) / sim.dt
+    row.update(dt_s=sim.dt, rotation=sim.rotation, minutes_per_rotation=steps_per_rot * sec / 60)
+    return row
+
+
+@ti.kernel
+def _k_build(sim: ti.template()):
+    sim.nl.rebuild[None] = 1
+    sim.nl.build(not sim.serial)
+
+
+@ti.kernel
+def _k_forces(sim: ti.template(), t: ti.f64, dt: ti.f64):
+    sim._forces(t, dt)
+
+
+@ti.kernel
+def _k_integrate(sim: ti.template(), dt: ti.f64):
+    sim.integrator.update(dt)
+
+
+def breakdown(steps: int = 2000) -> dict:
+    """us per step of each part of the drum2d step (each part timed as its own kernel launch,
+    so the sum exceeds the fused step by the launch overheads)."""
+    sim = _drum2d("serial")
+    out = {}
+    total = time_steps(sim, steps)
+    reps = 200
+    for name, fn in (("list+grid rebuild (every step)", lambda: _k_build(sim)),
+                     ("force terms", lambda: _k_forces(sim, sim.t, sim.dt)),
+                     ("integration", lambda: _k_integrate(sim, 0.0))):
+        fn()
+        ti.sync()
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        ti.sync()
+        out[name] = 1e6 * (time.perf_counter() - t0) / reps
+    b0, s0 = sim.nl.builds[None], sim.step_count
+    sim.advance(steps)
+    out["rebuilds per 1000 steps"] = 1000 * (sim.nl.builds[None] - b0) / (sim.step_count - s0)
+    out["full step (fused, amortised rebuilds)"] = 1e6 * total
+    return out
 
 
 def main(argv=None):
@@ -72,28 +144,44 @@ def main(argv=None):
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--kernels", nargs="*", default=list(KERNELS), choices=KERNELS)
+    ap.add_argument("--skin", type=float, default=None, help="Verlet skin (m); default engine's")
+    ap.add_argument("--no-drum2d", action="store_true")
+    ap.add_argument("--drum3d", action="store_true", help="thesis 3D drum, minutes per rotation")
+    ap.add_argument("--breakdown", action="store_true", help="drum2d per-step time breakdown")
     ap.add_argument("--json", help="also write the figures to this JSON file")
-    ap.add_argument("--compare-kernels", action="store_true",
-                    help="3D beds also with the half-pair parallel and the serial fused kernels")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
-    rows = []
-    rows.append(bench_drum2d(a.drum_steps))
-    rows.append(bench_drum2d(max(500, a.drum_steps // 5), fused=False))
-    variants = [(None, None)]
-    if a.compare_kernels:
-        variants += [(False, True), (True, True)]
+    rows, extra = [], {}
+    if not a.no_drum2d:
+        for k in a.kernels:
+            rows.append(bench_drum2d(a.drum_steps if k == "serial" else max(500, a.drum_steps // 5), k, a.skin))
     for n in a.sizes:
-        rows += bench_box(n, a.steps, a.settle_time, variants)
-    print(f"arch={a.arch} precision={a.precision} taichi={'.'.join(map(str, ti.__version__))}")
-    print(f"{'case':<16} {'kernel':<14} {'steps/s':>10} {'particle-steps/s':>17} {'cells':>9} {'MB':>7}")
+        rows += bench_box(n, a.steps, a.settle_time, a.kernels, a.skin)
+    if a.drum3d:
+        for k in a.kernels:
+            rows.append(bench_drum3d(300, k))
+    if a.breakdown:
+        extra["breakdown_us"] = breakdown()
+    print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "
+          f"taichi={'.'.join(map(str, ti.__version__))}")
+    print(f"{'case':<38} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
+          f"{'B/grain':>8} {'MB':>7} {'builds/1k':>9}")
     for r in rows:
-        print(f"{r['case']:<16} {r['kernel']:<14} {r['steps_per_s']:>10.4g} "
-              f"{r['particle_steps_per_s']:>17.4g} {r['cells']:>9d} {r['mem_MB']:>7.1f}")
-    print("targets: drum2d >= 2e4 steps/s; box3d N=36000 >= 1.4e7 particle-steps/s")
+        print(f"{r['case']:<38} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
+              f"{r['ns_per_particle_step']:>13.4g} {r['bytes_per_grain']:>8.0f} {r['mem_MB']:>7.1f} "
+              f"{1000 * r['builds'] / max(r['steps'], 1):>9.1f}"
+              + (f"   {r['minutes_per_rotation']:.1f} min/rotation (dt {r['dt_s']:.3g} s, "
+                 f"{r['geometry']} geometry particles)" if "minutes_per_rotation" in r else ""))
+    if "breakdown_us" in extra:
+        print("drum2d per-step breakdown (us):")
+        for k, v in extra["breakdown_us"].items():
+            print(f"  {k:<40} {v:8.2f}")
+    print("targets: drum2d >= 2e4 steps/s; ns/grain-step flat within 20 % from 1e4 to 1e6; "
+          "drum3d <= 20 min/rotation")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(dict(arch=a.arch, precision=a.precision, rows=rows), f, indent=2)
+            json.dump(dict(arch=a.arch, precision=a.precision, rows=rows, **extra), f, indent=2)
 
 
 if __name__ == "__main__":

@@ -48,7 +48,7 @@ def per_call(sim, reps=5):
     sim.advance(20, check=False)
     ti.sync()
     t0 = time.perf_counter()
-    sim._dem_steps(100)
+    sim.integrator.steps(100)
     ti.sync()
     out["step"] = (time.perf_counter() - t0) / 100
     for m in sim.model.modules:
@@ -57,7 +57,7 @@ def per_call(sim, reps=5):
         m.update(sim, m.t_int + m.interval_s, m.interval_s)   # compile
         t0 = time.perf_counter()
         for _ in range(reps):
-            sim._refresh_geometry_and_grid(sim.t)
+            sim.refresh()
             m.update(sim, m.t_int + m.interval_s, m.interval_s)
         ti.sync()
         out[m.name] = (time.perf_counter() - t0) / reps

@@ -45,6 +45,25 @@ def tangential_force(v_t, f_n, mu, gamma):
 
 
 @ti.func
+def viscous_coefficient(gamma, inv_m_t, dt, bed, exponential: ti.template()):
+    """Viscous friction coefficient (kg/s) applied over one step of length dt (s).
+
+    explicit: gamma (thesis). exponential: gamma (1 - exp(-x)) / x with x = bed gamma inv_m_t dt,
+    the mean force of the exact exponential decay of the slip over the step under a viscous
+    force (rate gamma inv_m_t, 1/s), inv_m_t: tangential inverse mass of the contact point pair
+    (1/kg; sum over bodies of 1/m + R^2/I), bed: bed factor that bounds a grain's several
+    contacts (docs/model.md section 1.4). Stable at any dt; -> gamma as dt -> 0."""
+    g = gamma
+    if ti.static(exponential):
+        x = bed * gamma * inv_m_t * dt
+        if x > 1e-6:
+            g = gamma * (1.0 - ti.exp(-x)) / x
+        else:
+            g = gamma * (1.0 - 0.5 * x)
+    return g
+
+
+@ti.func
 def cross2(a, b):
     """z-like component of the 2D cross product a x b for vectors in the (x, z) plane.
 

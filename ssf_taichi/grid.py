@@ -85,12 +85,16 @@ class CellGrid:
         return [a * n1 * n2 + b * n2 for a in (-1, 0, 1) for b in (-1, 0, 1)]
 
     @ti.func
-    def build(self, x: ti.template(), n: ti.i32, sort_cells: ti.template()):
+    def build(self, x: ti.template(), n: ti.i32, sort_cells: ti.template(), active=1):
         """Counting sort of the first n positions of field x into cells.
 
         sort_cells: order ids inside each cell (needed after a parallel scatter for
-        reproducible sums; a serial scatter is already in ascending order)."""
-        for c in range(self.n_cells):
+        reproducible sums; a serial scatter is already in ascending order).
+        active: 0 skips the whole build (its loops run over empty ranges, so a parallel
+        kernel can decide at run time, e.g. when a neighbour list needs no rebuild)."""
+        nc = self.n_cells * active
+        n = n * active
+        for c in range(nc):
             self.count[c] = 0
             self.fill[c] = 0
         for i in range(n):
@@ -101,18 +105,19 @@ class CellGrid:
             self.pcell[i] = f
             ti.atomic_add(self.count[f], 1)
         # blocked exclusive scan: block totals in parallel, block offsets serially, then fill in
-        for b in range(self.n_blocks):
+        nb = self.n_blocks * active
+        for b in range(nb):
             s = 0
             for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, self.n_cells)):
                 s += self.count[k]
             self.block_sum[b] = s
-        for b in range(1):  # one iteration: runs serially
+        for b in range(active):  # at most one iteration: runs serially
             acc = 0
             for k in range(self.n_blocks):
                 s = self.block_sum[k]
                 self.block_sum[k] = acc
                 acc += s
-        for b in range(self.n_blocks):
+        for b in range(nb):
             acc = self.block_sum[b]
             for k in range(b * SCAN_BLOCK, ti.min((b + 1) * SCAN_BLOCK, self.n_cells)):
                 self.start[k] = acc
@@ -120,13 +125,14 @@ class CellGrid:
                 acc += cnt
                 if cnt > self.capacity:
                     ti.atomic_max(self.overflow_cell[None], k)
-        self.start[self.n_cells] = n
+        if active:
+            self.start[self.n_cells] = n
         for i in range(n):
             f = self.pcell[i]
             slot = ti.atomic_add(self.fill[f], 1)
             self.sorted[self.start[f] + slot] = i
         # ascending ids inside each cell: makes force sums independent of thread timing
-        for c in range(self.n_cells if ti.static(sort_cells) else 0):
+        for c in range(nc if ti.static(sort_cells) else 0):
             s0 = self.start[c]
             m = self.count[c]
             for a in range(1, m):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, asdict, replace
 
+from .constants import INERTIA_FACTOR
 from .errors import SSFInputError
 
 #: default dt = SAFETY_TANGENTIAL * (tangential limit) at most, and t_n / STEPS_PER_CONTACT at most
@@ -20,6 +21,7 @@ SAFETY_TANGENTIAL = 0.9
 BED_FACTOR = {False: 2.0, True: 2.5}
 STEPS_PER_CONTACT = 100      # thesis: dt = 2e-5 s ~ t_n / 100
 MIN_STEPS_PER_CONTACT = 10   # a user dt giving fewer steps per contact than this is refused
+TANGENTIAL_INTEGRATORS = ("exponential", "explicit")
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,10 @@ class Material:
     dashpot pulls) instead of the thesis' unclamped law. velocity_estimate: 'lagged' evaluates
     the damping terms at the lagged half-step velocity v(t - dt/2) (thesis leap-frog);
     'predicted' at v(t - dt/2) + a(t - dt) dt/2, a second-order estimate of v(t).
+    tangential_integrator: 'exponential' (default) integrates the viscous friction branch over
+    the step as the exact exponential decay of the slip, with a bed factor, so it is stable at
+    any dt (docs/model.md section 1.4: gamma_eff = gamma (1 - exp(-x)) / x, x = BED lambda dt);
+    'explicit' is the thesis' forward evaluation gamma |v_t|, stable for BED lambda dt < 2.
     """
     d_p: float = 4.9e-3
     mass: float = 7.2e-5
@@ -45,6 +51,7 @@ class Material:
     rotation: bool = False
     clamp_normal: bool = False
     velocity_estimate: str = "predicted"
+    tangential_integrator: str = "exponential"
 
     def __post_init__(self):
         for name in ("d_p", "mass", "k_n"):
@@ -56,11 +63,24 @@ class Material:
         if self.velocity_estimate not in ("lagged", "predicted", "predicted_all"):
             raise SSFInputError("velocity_estimate must be 'lagged', 'predicted' or 'predicted_all'; "
                                 f"got {self.velocity_estimate!r}")
+        if self.tangential_integrator not in TANGENTIAL_INTEGRATORS:
+            raise SSFInputError("tangential_integrator must be one of "
+                                f"{', '.join(TANGENTIAL_INTEGRATORS)}; got {self.tangential_integrator!r}")
         if self.eta_n ** 2 >= 4 * self.k_n * self.mass / 2 and self.eta_n > 0:
             m_eff = self.mass / 2
             raise SSFInputError(
                 f"eta_n = {self.eta_n} kg/s overdamps a grain pair (must be < 2 sqrt(k_n m_eff) "
                 f"= {2 * math.sqrt(self.k_n * m_eff):.4g} kg/s)")
+
+    @property
+    def exponential_friction(self) -> bool:
+        return self.tangential_integrator == "exponential"
+
+    @property
+    def spin_factor(self) -> float:
+        """Tangential inverse mass of a contact point per unit 1/m: 1 + R^2 m / I = 3.5 for a
+        spinning solid sphere, 1 without rotation."""
+        return 1.0 + (1.0 / INERTIA_FACTOR if self.rotation else 0.0)
 
     @property
     def radius(self) -> float:
@@ -69,7 +89,7 @@ class Material:
     @property
     def inertia(self) -> float:
         """Moment of inertia of a solid sphere, kg m^2."""
-        return 0.4 * self.mass * self.radius ** 2
+        return INERTIA_FACTOR * self.mass * self.radius ** 2
 
     def with_(self, **kw) -> "Material":
         return replace(self, **kw)
@@ -93,6 +113,12 @@ def contact_time(k_n: float, eta_n: float, m_eff: float) -> float:
 def restitution(k_n: float, eta_n: float, m_eff: float) -> float:
     """Analytic restitution coefficient exp(-eta t_n / 2 m_eff) of the unclamped law."""
     return math.exp(-eta_n * contact_time(k_n, eta_n, m_eff) / (2 * m_eff))
+
+
+def viscous_factor(x: float) -> float:
+    """phi(x) = (1 - exp(-x)) / x: the share of gamma that the exponential integrator applies
+    at x = BED lambda dt (1 at x -> 0, 1/x for large x)."""
+    return 1.0 - 0.5 * x if x < 1e-6 else -math.expm1(-x) / x
 
 
 def tangential_rate(gamma: float, m: float, rotation: bool, wall: bool) -> float:
@@ -120,6 +146,8 @@ def time_step_limits(mat: Material, stiffness_scale: float = 1.0) -> dict:
     bed = BED_FACTOR[bool(mat.rotation)]
     dt_tp = h_max / (bed * lam_pair) if lam_pair > 0 else math.inf
     dt_tw = h_max / (bed * lam_wall) if lam_wall > 0 else math.inf
+    if mat.exponential_friction:  # unconditionally stable: no tangential limit
+        dt_tp = dt_tw = math.inf
     t_min = min(t_pair, t_wall)
     dt_limit = min(t_min / MIN_STEPS_PER_CONTACT, dt_tp, dt_tw)
     dt_default = min(t_min / STEPS_PER_CONTACT, SAFETY_TANGENTIAL * dt_tp, SAFETY_TANGENTIAL * dt_tw)

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .constants import SKIN_FRACTION
 from .errors import SSFInputError
 from .material import Material
 from .walls import Rotation
@@ -186,7 +187,8 @@ class ModelBuilder:
         rmax = max(model.radius.max(initial=0), model.geom_radius.max(initial=0))
         if not rmax > 0:  # no particle at all (an empty drum): size the grid for the material's grains
             rmax = self.material.radius
-        h = float(cell_size) if cell_size else 2 * float(rmax)  # plain floats: readable messages
+        # default cell: the Verlet list's cut-off, a diameter plus the skin (plain floats: readable messages)
+        h = float(cell_size) if cell_size else 2 * float(rmax) * (1.0 + SKIN_FRACTION)
         if h < 2 * rmax * (1 - 1e-9):
             raise SSFInputError(f"cell_size must be >= the largest diameter {2 * rmax:.4g} m; got {h:.4g} m")
         margin = h

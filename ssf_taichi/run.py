@@ -21,6 +21,7 @@ from .errors import SSFInputError, SimulationError
 from .io.output import RunWriter, default_out_dir
 from .scene import Context, load_scene, resolve_params
 from .progress import RunProgress
+from .schedule import EverySteps
 
 
 def _versions() -> dict:
@@ -103,45 +104,63 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                    duration_s=duration_s, rotations=(duration_s * abs(setup.omega) / (2 * math.pi)
                                                      if setup.omega else None),
                    steps=0, wall_time_s=None, particle_steps_per_s=None, setup_time_s=setup_s,
-                   fused_kernel=sim.fused, live_window=live_state, versions=_versions(),
+                   kernel=sim.kernel, integrator=sim.integrator.name, live_window=live_state, versions=_versions(),
                    timing_note="wall_time_s counts DEM stepping only: JIT compilation (warm-up), "
-                               "settling, sampling, rendering and writing are excluded", command=" ".join(sys.argv),
+                               "settling, sampling, rendering and writing are excluded; "
+                               "particle_steps_per_s counts grains (geometry particles separately)",
+                   command=" ".join(sys.argv),
                    results=dict(setup.results))
     writer.summary(summary)
     log(f"{scene.NAME}: {sim.n} grains, {sim.ng} geometry particles, dt = {sim.dt:.3g} s "
         f"({summary['dt_source']}; limit {sim.limits['dt_limit']:.3g} s), {n_steps} steps "
         f"({duration_s:.3g} s) -> {out}")
 
-    def sample():
+    def sample_metrics(_sim=None):
         analysis.sample()
-        if viewer is not None or (n_frames > 0 and sim.step_count % frame_every == 0):
-            img = analysis.render()
-            if n_frames > 0 and sim.step_count % frame_every == 0:
-                frames_w.write(img)
-            if viewer is not None:
-                viewer.show(img)
+
+    def sample_frame(_sim=None):
+        img = analysis.render()
+        if n_frames > 0 and sim.step_count % frame_every == 0:
+            frames_w.write(img)
+        if viewer is not None:
+            viewer.show(img)
+
+    # writers fire on the simulation's schedule, between steps; their time is not DEM time
+    writer_s = [0.0]
+
+    def timed(fn):
+        def act(sim_):
+            t0 = time.perf_counter()
+            fn()
+            writer_s[0] += time.perf_counter() - t0
+        return act
 
     t_wall = 0.0
     error = None
     compile_s = None
-    bar = RunProgress(n_steps, sim.n + sim.ng, enabled=progress)
+    bar = RunProgress(n_steps, sim.n, enabled=progress)
     try:
-        sample()
+        sample_metrics()
+        if n_frames > 0 or viewer is not None:
+            sample_frame()
         compile_s = sim.warmup()
+        sim.schedule.add(EverySteps(metric_every), timed(sample_metrics), name="metrics")
+        if viewer is not None or n_frames > 1:
+            sim.schedule.add(EverySteps(frame_every if n_frames > 1 else metric_every),
+                             timed(sample_frame), name="frames")
         done = sim.step_count
         while done < n_steps:
-            nxt = min(n_steps, (done // metric_every + 1) * metric_every,
-                      (done // frame_every + 1) * frame_every)
-            t0 = time.perf_counter()
+            nxt = min(n_steps, done + metric_every)
+            t0, w0 = time.perf_counter(), writer_s[0]
             sim.advance(nxt - done)
-            t_wall += time.perf_counter() - t0
+            t_wall += time.perf_counter() - t0 - (writer_s[0] - w0)
             done = nxt
             bar.update(done)
-            if done % metric_every == 0 or done % frame_every == 0 or done == n_steps:
-                sample()
-                if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):
-                    summary["stopped_early"] = True
-                    break
+            if done == n_steps and done % metric_every != 0:
+                sample_metrics()
+            if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):
+                summary["stopped_early"] = True
+                break
     except SimulationError as e:
         error = e
     except KeyboardInterrupt as e:
@@ -155,7 +174,8 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             viewer.close()
         summary.update(steps=sim.step_count, wall_time_s=t_wall, compile_time_s=compile_s,
                        total_time_s=time.perf_counter() - t_start,
-                       particle_steps_per_s=(sim.step_count * (sim.n + sim.ng) / t_wall) if t_wall > 0 else None,
+                       particle_steps_per_s=(sim.step_count * sim.n / t_wall) if t_wall > 0 else None,
+                       geometry_particle_steps_per_s=(sim.step_count * sim.ng / t_wall) if t_wall > 0 else None,
                        steps_per_s=(sim.step_count / t_wall) if t_wall > 0 else None,
                        simulated_time_s=sim.t, movie=str(movie_path.name) if movie_path else None,
                        frames_written=frames_w.n_frames)

@@ -31,6 +31,7 @@ import numpy as np
 import taichi as ti
 
 from .engine import Simulation
+from .integrators import FrozenBed, Replay
 from .errors import SSFInputError
 from .modules.base import PhysicsModule
 
@@ -51,64 +52,12 @@ def frozen_bed(x, modules, walls=(), radius=None, pad: float = 0.02, time_step_s
                             time_step_s=time_step_s)
 
 
-@ti.data_oriented
-class FrozenSimulation(Simulation):
-    def __init__(self, model, dt: float | None = None, unsafe: bool = False,
-                 time_step_s: float = 1e-3, **kw):
-        kw.pop("fused", None)
-        if not time_step_s > 0:
-            raise SSFInputError(f"time_step_s must be > 0 s; got {time_step_s}")
-        # chunks of at most the shortest module interval (the engine schedules the first module
-        # update after the first chunk), or 1000 steps; `check` is cheap here
-        ivs = [m.interval_s for m in model.modules if m.interval_s]
-        kw.setdefault("check_every", max(1, int(round(min(ivs) / time_step_s))) if ivs else 1000)
-        super().__init__(model, dt=None, unsafe=False, fused=False, **kw)
-        self.dem_dt = self.dt
-        self.dt = float(time_step_s)   # time resolution only: no DEM step is ever taken
-        self.frozen = True
-        self.positions_version = 0
-        self._move_geom = self.ng > 0
-        self._grid_key = None
-
-    @property
-    def contacts_key(self):
-        """Changes whenever the contact set may have changed (modules cache on it)."""
-        return (self.positions_version, self.t if self._move_geom else None)
-
-    @ti.kernel
-    def _frame_grid(self, t: ti.f64):
-        if ti.static(self._move_geom):
-            self._move_geometry(t)
-        self.grid.build(self.x, self.nt, True)
-
-    def _refresh_geometry_and_grid(self, t):
-        # the engine refreshes before every module update; here only when something moved
-        key = (self.positions_version, t if self._move_geom else None)
-        if key != self._grid_key:
-            self._frame_grid(t)
-            self._grid_key = key
-
-    def _dem_steps(self, n: int):
-        if n > 0:
-            self.step_count += n
-
-    def check(self) -> dict:
-        self._refresh_geometry_and_grid(self.t)
-        self.last_diag = dict(step=self.step_count, kinetic_energy_J=0.0, max_overlap_rel=0.0,
-                              max_speed_m_s=0.0, tangential_contacts=0, viscous_contacts=0)
-        return self.last_diag
-
-    def warmup(self) -> float:
-        return 0.0  # no DEM kernel to compile
-
-    def set_positions(self, x, geom_x=None):
-        """Replace grain positions (N, dim) m (and geometry positions (G, dim) if given)."""
-        xa = self.x.to_numpy()
-        xa[:self.n] = np.asarray(x, float).reshape(self.n, self.dim)
-        if geom_x is not None and self.ng:
-            xa[self.n:self.n + self.ng] = geom_x
-        self.x.from_numpy(xa)
-        self.positions_version += 1
+def FrozenSimulation(model, dt: float | None = None, unsafe: bool = False,
+                     time_step_s: float = 1e-3, **kw) -> Simulation:
+    """A Simulation whose grains never move (integrators.FrozenBed)."""
+    kw.pop("fused", None)
+    kw.pop("kernel", None)
+    return Simulation(model, integrator=FrozenBed(time_step_s), kernel="parallel", **kw)
 
 
 @dataclass
@@ -201,39 +150,20 @@ class TrajectoryRecorder(PhysicsModule):
         self.trajectory().save(writer.dir / self.filename)
 
 
-@ti.data_oriented
-class ReplaySimulation(FrozenSimulation):
-    def __init__(self, model, trajectory: Trajectory, loop: bool = False,
-                 loop_start_s: float | None = None, **kw):
-        if trajectory.x.shape[1:] != model.x.shape:
-            raise SSFInputError(f"trajectory holds {trajectory.x.shape[1:]} positions; the model "
-                                f"has {model.x.shape}: record it from the same scene and parameters")
-        self.traj, self.loop, self.loop_start_s = trajectory, bool(loop), loop_start_s
-        if loop_start_s is not None and not trajectory.times_s[0] <= loop_start_s < trajectory.times_s[-1]:
-            raise SSFInputError(f"loop_start = {loop_start_s} s must lie inside the trajectory "
-                                f"({trajectory.times_s[0]}..{trajectory.times_s[-1]} s)")
-        self._frame = None
-        super().__init__(model, **kw)
-        # geometry positions come from the stored frames when recorded, else from the motion at t
-        self._move_geom = trajectory.geom_x is None and model.n_geometry > 0
-        self._load_frame(0.0)
-
-    def _load_frame(self, t):
-        k = self.traj.frame_index(t, self.loop, self.loop_start_s)
-        if k != self._frame:
-            g = self.traj.geom_x[k] if self.traj.geom_x is not None else None
-            self.set_positions(self.traj.x[k], g)
-            self._frame = k
-
-    def _dem_steps(self, n: int):
-        super()._dem_steps(n)
-        self._load_frame(self.t)
-
+def ReplaySimulation(model, trajectory: "Trajectory", loop: bool = False,
+                     loop_start_s: float | None = None, time_step_s: float = 1e-3, **kw) -> Simulation:
+    """A Simulation whose positions follow a stored trajectory (integrators.Replay)."""
+    kw.pop("fused", None)
+    kw.pop("kernel", None)
+    kw.pop("dt", None)
+    kw.pop("unsafe", None)
+    return Simulation(model, integrator=Replay(trajectory, loop, loop_start_s, time_step_s),
+                      kernel="parallel", **kw)
 
 
 def replay(model, trajectory: Trajectory, modules, duration_s: float | None = None,
            loop: bool = False, loop_start_s: float | None = None, on_sample=None,
-           sample_every_s: float | None = None) -> ReplaySimulation:
+           sample_every_s: float | None = None) -> Simulation:
     """Run `modules` on a stored trajectory; `on_sample(sim)` is called every sample_every_s."""
     m = dataclasses.replace(model, modules=list(modules))
     sim = ReplaySimulation(m, trajectory, loop=loop, loop_start_s=loop_start_s)

@@ -20,57 +20,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
+from .motions import Rotation  # noqa: F401 - walls take a Motion; re-exported
+
 
 def _unit(v) -> tuple:
     v = np.asarray(v, dtype=float)
     return tuple(float(c) for c in v / np.linalg.norm(v))
 
 
-@dataclass(frozen=True)
-class Rotation:
-    """Rigid rotation about an axis through `center` (m) at `omega` (rad/s, right-handed about
-    `axis` in 3D; counter-clockwise in the x-z view in 2D). Angle at time t is omega * t."""
-    center: tuple
-    omega: float = 0.0
-    axis: tuple = (0.0, 1.0, 0.0)
-
-    def __post_init__(self):
-        object.__setattr__(self, "center", tuple(float(c) for c in self.center))
-        object.__setattr__(self, "axis", _unit(self.axis))
-
-    @property
-    def dim(self) -> int:
-        return len(self.center)
-
-    def rotate_np(self, x: np.ndarray, t: float) -> np.ndarray:
-        """Positions (N, dim) of material points whose t=0 positions are x."""
-        c = np.asarray(self.center)
-        th = self.omega * t
-        r = np.asarray(x, dtype=float) - c
-        if self.dim == 2:
-            cs, sn = math.cos(th), math.sin(th)
-            return c + np.stack([cs * r[:, 0] - sn * r[:, 1], sn * r[:, 0] + cs * r[:, 1]], axis=1)
-        a = np.asarray(_unit(self.axis))
-        cs, sn = math.cos(th), math.sin(th)
-        return c + r * cs + np.cross(a, r) * sn + np.outer(r @ a, a) * (1 - cs)
-
-    def velocity_np(self, x: np.ndarray) -> np.ndarray:
-        r = np.asarray(x, dtype=float) - np.asarray(self.center)
-        if self.dim == 2:
-            return self.omega * np.stack([-r[:, 1], r[:, 0]], axis=1)
-        return self.omega * np.cross(np.asarray(_unit(self.axis)), r)
-
-
 @ti.func
 def rotation_velocity(rot: ti.template(), x):
-    """Velocity (m/s) of the material point at x (m) of a body turning with Rotation `rot`."""
-    r = x - ti.Vector(rot.center)
-    v = ti.zero(x)
-    if ti.static(rot.dim == 2):
-        v = rot.omega * ti.Vector([-r[1], r[0]])
-    else:
-        v = rot.omega * ti.Vector(rot.axis).cross(r)
-    return v
+    """Velocity (m/s) of the material point at x (m) of a body moving with motion `rot`."""
+    return rot.velocity(x, 0.0)
 
 
 @ti.data_oriented

@@ -333,25 +333,27 @@ def test_clamped_normal_force_restitution():
 
 # ------------------------------------------------------------------ friction on a floor
 
-def _grains_on_floor(dim, mat, v_t, dt=None):
-    """Grains resting on a floor (z = 0) at the equilibrium overlap m g / k, 4 d apart, with
-    horizontal velocities v_t (shape (N, dim - 1)), gravity on."""
+def _grains_on_floor(dim, mat, v_t, dt=None, mass=None, unsafe=False):
+    """Grains (masses `mass`, kg, default the material's) resting on a floor (z = 0) at the
+    equilibrium overlap m g / k, 4 d apart, with horizontal velocities v_t (shape (N, dim - 1)),
+    gravity on; `unsafe` lets dt exceed the accepted limit."""
     from ssf_taichi.engine import Simulation
     v_t = np.atleast_2d(np.asarray(v_t, float))
-    deq = mat.mass * GRAVITY / mat.k_n
+    m = np.full(len(v_t), mat.mass) if mass is None else np.asarray(mass, float)
+    deq = m * GRAVITY / mat.k_n
     x = np.zeros((len(v_t), dim))
     x[:, 0] = 4 * mat.d_p * np.arange(len(v_t))
     x[:, -1] = mat.radius - deq
     v = np.zeros((len(v_t), dim))
     v[:, :-1] = v_t
     b = ModelBuilder(dim, mat)
-    b.add_grains(x, v=v)
+    b.add_grains(x, v=v, mass=m)
     normal = np.zeros(dim)
     normal[-1] = 1.0
     b.add_wall(Plane((0.0,) * dim, normal, name="floor"))
     lo = -0.05 * np.ones(dim)
     lo[-1] = -0.01
-    return Simulation(b.finalize(lo, 0.05 * np.ones(dim)), dt=dt)
+    return Simulation(b.finalize(lo, 0.05 * np.ones(dim)), dt=dt, unsafe=unsafe)
 
 
 MU_SLIDE, V_FAST, V_SLOW = 0.5, 0.05, 1e-5   # -, m/s, m/s
@@ -401,7 +403,11 @@ def test_slow_grain_viscous_branch(estimate):
     res = floor_run(estimate)
     assert res["diag0"]["tangential_contacts"] == 2 and res["diag0"]["viscous_contacts"] == 1
     dt, g_pw = res["dt"], WHEAT.gamma_pw
-    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_pw * dt / M), rel=1e-9)
+    # exponential integrator (default): the viscous coefficient over a step is gamma (1 - e^-x)/x
+    # with x = bed gamma dt / m (wall contact, no spin: bed factor 2, docs/model.md section 1)
+    x = 2.0 * g_pw * dt / M
+    g_eff = g_pw * (1 - math.exp(-x)) / x
+    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_eff * dt / M), rel=1e-9)
     assert res["v1"][0] == pytest.approx(V_FAST - MU_SLIDE * GRAVITY * dt, rel=1e-9)
     assert abs(res["samples"][0][1][1, 0]) < 1e-3 * V_SLOW
 
@@ -433,10 +439,14 @@ def test_simulation_refuses_unsafe_dt():
 
 
 def test_default_dt_respects_contact_and_tangential_limits():
-    """Default dt <= t_n/100 and (lagged) lambda dt <= 1 for every contact kind, with
-    lambda computed here from first principles: gamma (sum 1/m + sum R^2/I)."""
+    """Explicit friction: default dt <= t_n/100 and (lagged) lambda dt <= 1 for every contact
+    kind, with lambda computed here from first principles: gamma (sum 1/m + sum R^2/I).
+    Exponential friction (default): no tangential limit, so dt = t_n/100 with and without spin."""
     for rotation in (False, True):
-        mat = WHEAT.with_(rotation=rotation)
+        lim = time_step_limits(WHEAT.with_(rotation=rotation))
+        assert lim["dt_default"] == pytest.approx(min(lim["t_n_pair"], lim["t_n_wall"]) / 100, rel=1e-12)
+    for rotation in (False, True):
+        mat = WHEAT.with_(rotation=rotation, tangential_integrator="explicit")
         lim = time_step_limits(mat)
         dt = lim["dt_default"]
         spin = 2.5 / M if rotation else 0.0     # R^2 / I = 1 / (0.4 m)
@@ -445,52 +455,76 @@ def test_default_dt_respects_contact_and_tangential_limits():
         assert dt <= min(lim["t_n_pair"], lim["t_n_wall"]) / 100 * (1 + 1e-12)
         assert lam_pair * dt <= 1 + 1e-12 and lam_wall * dt <= 1 + 1e-12
         assert lim["dt_limit"] * max(lam_pair, lam_wall) <= 2 + 1e-12
-    assert time_step_limits(WHEAT.with_(rotation=True))["dt_default"] < time_step_limits(WHEAT)["dt_default"] / 2
+    explicit = WHEAT.with_(tangential_integrator="explicit")
+    assert (time_step_limits(explicit.with_(rotation=True))["dt_default"]
+            < time_step_limits(explicit)["dt_default"] / 2)
 
 
-def _slip_decay(mat, dt=None, steps=400):
-    """Ratio |slip(end)| / slip0 of a grain on a floor given a slow (viscous-branch) slip."""
+def _slip_history(mat, masses, dt, steps):
+    """Contact-point slip u / u0, shape (steps, N), of grains of `masses` (kg) that start sliding
+    slowly (u0 = 1e-5 m/s: viscous branch) on a floor, 2D, at step dt (s; --unsafe, so dt may
+    exceed the accepted limit on purpose)."""
     u0 = 1e-5
-    sim = _grains_on_floor(2, mat, [u0], dt=dt)
-    sim.advance(steps, check=False)
-    u = sim.v.to_numpy()[0, 0]
-    if mat.rotation:
-        u += sim.w.to_numpy()[0, 0] * mat.radius   # contact-point velocity: v + w x (-r n)
-    return abs(u) / u0
+    sim = _grains_on_floor(2, mat, [[u0]] * len(masses), dt=dt, mass=masses, unsafe=True)
+    out = []
+    for _ in range(steps):
+        sim.advance(1, check=False)
+        st = sim.state()
+        u = st["v"][:, 0].copy()
+        if mat.rotation:
+            u += st["w"] * st["radius"]   # contact-point velocity v + w x (-r n), n = +z
+        out.append(u / u0)
+    return np.array(out)
 
 
 ESTIMATES = ("lagged", "predicted", "predicted_all")
+#: explicit stability limit of h = lambda dt for one contact (derived in the test below)
+H_LIMIT = {"lagged": 2.0, "predicted": 2.0, "predicted_all": 1.0}
+STABLE, UNSTABLE = 0.9, 1.15          # h / H_LIMIT of the two grains
 
 
+@pytest.mark.parametrize("rotation", [False, True])
 @pytest.mark.parametrize("estimate", ESTIMATES)
-def test_viscous_friction_stable_at_default_dt_with_rotation(estimate):
-    """With rotation the default dt must keep the explicit viscous tangential term stable: a
-    small slip at a wall contact decays below 1e-3 of its start in 400 steps (SPEC: detect or
-    avoid, do not chatter).
+def test_explicit_viscous_friction_stability_limit(estimate, rotation):
+    """Explicit viscous friction (Eq. 2.4 evaluated forward), one grain sliding slowly on a
+    floor. Slip u of the contact point, h = lambda dt, lambda = gamma_pw (1/m + r^2/I) with
+    r^2/I = 2.5/m when spins are integrated (derived here, not read from material.py):
+      'lagged', 'predicted' (the friction law sees v(t - dt/2)): u' = (1 - h) u, stable iff h < 2;
+      'predicted_all' (it sees u* = u + a dt/2): u' = u - h u*, u*' = u' - h u* / 2, with the
+      characteristic polynomial z^2 - (1 - 1.5 h) z - 0.5 h and its root z = -1 at h = 1:
+      stable iff h < 1.
+    One run holds two grains whose masses put them at h = 0.9 and 1.15 x that limit: the first
+    slip decays below 1e-3 of its start in 200 steps; the second grows at least 10-fold until
+    the Coulomb cap holds it and then chatters (its sign flips on most steps). The largest step
+    accepted without --unsafe keeps h below the limit; the run's step is refused."""
+    mat = WHEAT.with_(rotation=rotation, velocity_estimate=estimate,
+                      tangential_integrator="explicit")
+    spin = 2.5 if rotation else 0.0
+    lam = lambda m: mat.gamma_pw * (1.0 + spin) / m   # noqa: E731
+    h_lim = H_LIMIT[estimate]
+    dt = STABLE * h_lim / lam(M)
+    masses = [M, M * STABLE / UNSTABLE]              # lam(masses[1]) dt = UNSTABLE h_lim
+    assert lam(M) * time_step_limits(mat)["dt_limit"] <= h_lim * (1 + 1e-12)
+    with pytest.raises(SSFInputError, match="above the stability limit"):
+        choose_dt(mat, dt)
+    u = _slip_history(mat, masses, dt, 200)
+    assert abs(u[-1, 0]) < 1e-3, u[-5:, 0]
+    assert np.abs(u[:, 1]).max() > 10, u[:20, 1]
+    tail = np.sign(u[-60:, 1])
+    assert np.count_nonzero(tail[1:] != tail[:-1]) >= 0.8 * (len(tail) - 1), u[-10:, 1]
 
-    BUG (fails for 'predicted_all', the option that feeds the predicted velocity
-    v* = v + a dt/2 to the tangential law too): the explicit step becomes u' = u - h u*,
-    u*' = u' - h u*/2 (h = lambda dt), with characteristic polynomial z^2 - (1 - 1.5 h) z - 0.5 h,
-    which has the root z = -1 at h = 1: stable only for lambda dt < 1, not 2. But
-    material.time_step_limits / choose_dt ignore velocity_estimate and use 2/lambda, and the
-    default (SAFETY_TANGENTIAL = 0.5) lands exactly on lambda dt = 1 at a wall with rotation,
-    where the slip chatters at +-u0/3 for ever. ('predicted' was fixed in 2bb5f7e: its
-    tangential law now sees the lagged velocity.)"""
-    mat = WHEAT.with_(rotation=True, velocity_estimate=estimate)
-    assert _slip_decay(mat) < 1e-3
 
-
-@pytest.mark.parametrize("estimate", ESTIMATES)
-def test_viscous_friction_stable_at_accepted_user_dt(estimate):
-    """A user dt accepted without --unsafe (0.95 x dt_limit) must not make friction chatter.
-
-    BUG (fails for 'predicted_all'): see above; at lambda dt = 1.9 that scheme is unstable, the
-    slip grows ~40x until the Coulomb cap holds it and then chatters silently. choose_dt should
-    halve the tangential limit for 'predicted_all' (or refuse that estimate above 1/lambda)."""
-    mat = WHEAT.with_(velocity_estimate=estimate)
-    dt = 0.95 * time_step_limits(mat)["dt_limit"]
-    assert choose_dt(mat, dt)[0] == dt
-    assert _slip_decay(mat, dt=dt) < 1e-3
+def test_exponential_friction_stable_beyond_explicit_limit():
+    """The default exponential integration of the viscous branch (gamma_eff = gamma (1 - e^-x)/x
+    over the step) at the unstable explicit step and beyond (h = 2.3 and 6, with spins): the
+    slip decays below 1e-3 of its start in 200 steps without ever changing sign (an exact
+    exponential decay does not overshoot)."""
+    mat = WHEAT.with_(rotation=True, tangential_integrator="exponential")
+    lam = mat.gamma_pw * 3.5 / M
+    dt = 2.3 / lam
+    u = _slip_history(mat, [M, M * 2.3 / 6.0], dt, 200)
+    assert np.all(np.abs(u[-1]) < 1e-3), u[-1]
+    assert np.all(u > 0), u.min(axis=0)
 
 
 # ------------------------------------------------------------------ initial-state refusal

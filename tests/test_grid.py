@@ -5,8 +5,9 @@
   `outside` and `overflow_cell` flags.
 - Through a Simulation: the contact set (`ContactSet(sim, gap=...)`) equals a brute-force
   (scipy cKDTree) pair list, and the engine's contact forces equal a numpy brute-force sum, for
-  the fused (serial, half-pair) and the parallel step; random positions and a lattice with
-  particles exactly on cell faces and on the lower domain face, in 2D and 3D.
+  every entry of `engine.KERNEL_VARIANTS`; random positions and a lattice with particles
+  exactly on cell faces and on the lower domain face, in 2D and 3D, all at rest (moving,
+  spinning beds with walls and geometry particles: test_forces_motion.py).
 - Guards: NaN, a particle leaving the box, grid-cell overflow raise SimulationError naming the
   particle (or cell); grains exactly on the domain-box faces are accepted consistently by
   `ModelBuilder.finalize` and the grid.
@@ -225,27 +226,21 @@ def _brute_forces(x, k_n, d):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
-@pytest.mark.parametrize("mode", ["parallel", "parallel-half"])
-def test_engine_forces_equal_brute_force(dim, mode):
-    """One step from rest on the two clusters: the force buffer of the parallel step kernel
-    (full pairs, and half pairs with atomic reactions) equals the brute-force spring sum to
-    1e-10 of the largest force (the fused serial kernel is checked in the contact-set test)."""
-    import inspect
-    from ssf_taichi.engine import Simulation
-    has_half = "half_pairs" in inspect.signature(Simulation.__init__).parameters
-    if mode == "parallel-half" and not has_half:
-        pytest.skip("this engine has no half_pairs option")
-    kw = {"fused": False}
-    if has_half:
-        kw["half_pairs"] = mode == "parallel-half"
+def test_engine_forces_equal_brute_force(dim):
+    """From rest on the two clusters: `compute_forces()` of every kernel variant (a variant
+    that cannot be built fails here, it is never skipped) equals the brute-force spring sum to
+    1e-10 of the largest force."""
+    from ssf_taichi.engine import KERNEL_VARIANTS
+    assert KERNEL_VARIANTS
     x, lo, hi = _two_clusters(dim)
-    sim = _sim(x, lo, hi, **kw)
-    assert not sim.fused
-    sim.advance(1, check=False)
-    f = sim.f.to_numpy()[:len(x)]
     want = _brute_forces(x, WHEAT.k_n, D)
-    assert np.abs(want).max() > 0.01
-    np.testing.assert_allclose(f, want, rtol=0, atol=1e-10 * np.abs(want).max())
+    for variant in KERNEL_VARIANTS:
+        sim = _sim(x, lo, hi, **variant)
+        f = sim.compute_forces()["f"]
+        assert np.abs(want).max() > 0.01
+        np.testing.assert_allclose(f, want, rtol=0, atol=1e-10 * np.abs(want).max(),
+                                   err_msg=str(variant))
+        del sim
 
 
 # ------------------------------------------------------------------ domain faces
@@ -253,12 +248,9 @@ def test_engine_forces_equal_brute_force(dim, mode):
 @pytest.mark.parametrize("dim", [2])
 def test_grains_on_domain_faces_are_accepted(dim):
     """Grains exactly on the lower and upper faces of the user box are accepted by finalize
-    (its check is x in [lo, hi]); then the grid must not call them outside either.
-
-    BUG (model.py ModelBuilder._validate vs grid.py CellGrid.cell_coord/shape): the box spans
-    m = 4 cells; model.hi = hi + h, shape = m + 2, and a grain at x = hi falls in cell
-    floor((hi - lo + h) / h) = m + 1 = shape - 1, the margin layer, so `outside` is set and
-    check() raises 'a particle left the domain box' at t = 0 for a grain finalize accepted."""
+    (its check is x in [lo, hi]); then the grid must not call them outside either (regression:
+    a grain at x = hi once fell in the empty margin layer of cells, so check() raised 'a
+    particle left the domain box' at t = 0 for a grain finalize had accepted)."""
     lo, hi = np.zeros(dim), np.full(dim, 4 * H)
     x = np.full((3, dim), 2 * H)
     x[0, 0] = lo[0]
@@ -269,12 +261,9 @@ def test_grains_on_domain_faces_are_accepted(dim):
 
 def test_default_box_accepts_its_own_extreme_grains():
     """No walls: the default grid box is the grains' bounding box, so finalize must accept every
-    grain (here the three of the collision tests' layout).
-
-    BUG (model.py ModelBuilder._validate, 'lo = model.lo + cell_size; hi = model.hi -
-    cell_size'): model.hi = bhi + h, and (bhi + h) - h is one ulp below bhi for
-    bhi = 5.5 x 4.9e-3 m, h = 4.9e-3 m, so the grain that defines the box is refused as 'outside the
-    domain box'. Compare with a tolerance (or keep the unpadded box) instead."""
+    grain (here the three of the collision tests' layout). Regression: the padded box
+    model.hi = bhi + h un-padded again, (bhi + h) - h, is one ulp below bhi for bhi = 5.5 x
+    4.9e-3 m, h = 4.9e-3 m, and the grain that defines the box was refused."""
     b = ModelBuilder(3, WHEAT)
     b.add_grains([[0.0, 0.0, 0.0], [5 * D, 0.0, 0.0], [5.5 * D, 0.0, 0.0]])
     bhi = 5.5 * D
@@ -323,7 +312,7 @@ def test_cell_overflow_is_reported():
     from ssf_taichi.engine import Simulation
     b = ModelBuilder(2, WHEAT, gravity=0.0)
     b.add_grains(x)
-    model = b.finalize((0.0, 0.0), (8 * D, 8 * D), cell_capacity=4, check_overlap=False)
+    model = b.finalize((0.0, 0.0), (8 * D, 8 * D), cell_size=D, cell_capacity=4, check_overlap=False)
     sim = Simulation(model, overlap_limit=1e9)
     with pytest.raises(SimulationError, match="capacity 4"):
         sim.check()

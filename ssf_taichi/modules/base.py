@@ -47,3 +47,7 @@ class PhysicsModule:
 
     def nbytes(self) -> int:
         return 0
+
+    def force_terms(self) -> list:
+        """Force terms (forces.ForceTerm) this module adds to the DEM step (none by default)."""
+        return []

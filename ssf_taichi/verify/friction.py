@@ -23,6 +23,7 @@ unsafe=True). Timing: wall seconds of the 0.1 s run (guards on), JIT excluded.
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -143,7 +144,8 @@ def run_cluster(mat, dt: float) -> dict:
                                if diag.get("tangential_contacts") else None))
 
 
-def run_bed(ctx, est: str, factor: float, duration: float = 0.1, samples: int = 5) -> dict:
+def run_bed(ctx, est: str, factor: float, duration: float = 0.1, samples: int = 5,
+            integ: str = "explicit") -> dict:
     """The settled drum2d bed (D 0.15 m, x1) at rest with rotation on, at factor x default dt:
     the viscous share of tangential contacts (chatter pushes contacts into the Coulomb branch)."""
     import taichi as ti
@@ -153,9 +155,10 @@ def run_bed(ctx, est: str, factor: float, duration: float = 0.1, samples: int = 
     p = resolve_params(scene, {"diameter": 0.15, "fill": 0.33, "rpm": 0.0, "rotation": True})
     setup = scene.build(p, Context(arch=ctx.arch, log=lambda s: None))
     model = setup.model
-    if est != model.material.velocity_estimate:
+    if (est, integ) != (model.material.velocity_estimate, model.material.tangential_integrator):
         from dataclasses import replace
-        model = replace(model, material=model.material.with_(velocity_estimate=est))
+        model = replace(model, material=model.material.with_(velocity_estimate=est,
+                                                               tangential_integrator=integ))
     dt = factor * time_step_limits(model.material)["dt_default"]
     sim = Simulation(model, dt=dt)
     sim.warmup()
@@ -171,14 +174,17 @@ def run_bed(ctx, est: str, factor: float, duration: float = 0.1, samples: int = 
         d = sim.diagnostics()
         shares.append(d["viscous_contacts"] / max(d["tangential_contacts"], 1))
     st = sim.state()
-    return dict(estimate=est, factor=factor, dt_s=dt, lambda_dt=factor * time_step_limits(model.material)["dt_default"]
+    return dict(estimate=est, integrator=integ, factor=factor, dt_s=dt, lambda_dt=factor * time_step_limits(model.material)["dt_default"]
                 * lambda_max(model), viscous_share=shares, viscous_share_late=float(np.mean(shares[-3:])),
                 slip_max=float(contact_slips(model, st["x"], st["v"], st.get("w")).max()), wall_s=wall, n=sim.n)
 
 
-def _factors(level, est):
+def _factors(level, est, integ="explicit"):
     """dt values as multiples of 2/lambda_max (1 = the lagged limit, 0.5 the predicted_all one);
-    the default dt is always added. Quick keeps the points that bracket each limit."""
+    the default dt is always added. Quick keeps the points that bracket each limit. The
+    exponential integrator is run far past the explicit limit (lambda dt up to 20)."""
+    if integ == "exponential":
+        return {"full": (0.5, 1.15, 2.0, 5.0, 10.0), "quick": (1.15, 5.0)}.get(level, (5.0,))
     if level == "full":
         return (0.25, 0.4, 0.45, 0.55, 0.7, 0.8, 0.9, 1.05, 1.15, 1.3, 1.6)
     if level == "quick":
@@ -187,12 +193,20 @@ def _factors(level, est):
 
 
 def _variants(level):
-    """(rotation, velocity_estimate) pairs. 'predicted' (default) uses the lagged velocity in
-    the tangential law since commit 2bb5f7e; 'predicted_all' also predicts it."""
-    return {"smoke": [(True, "predicted")],
-            "quick": [(True, "predicted"), (True, "predicted_all"), (False, "predicted")],  # + default dt
-            "full": [(True, "predicted"), (True, "predicted_all"), (True, "lagged"),
-                     (False, "predicted"), (False, "predicted_all"), (False, "lagged")]}[level]
+    """(rotation, velocity_estimate, tangential_integrator). 'predicted' (default) uses the
+    lagged velocity in the tangential law; 'predicted_all' also predicts it. 'explicit' is the
+    thesis' friction term, 'exponential' (default) its exact-decay integration."""
+    E, X = "explicit", "exponential"
+    return {"smoke": [(True, "predicted", E), (True, "predicted", X)],
+            "quick": [(True, "predicted", E), (True, "predicted_all", E), (False, "predicted", E),
+                      (True, "predicted", X), (False, "predicted", X)],  # + default dt
+            "full": [(True, "predicted", E), (True, "predicted_all", E), (True, "lagged", E),
+                     (False, "predicted", E), (False, "predicted_all", E), (False, "lagged", E),
+                     (True, "predicted", X), (True, "lagged", X), (False, "predicted", X)]}[level]
+
+
+def _key(r) -> str:
+    return f"rotation={'on' if r['rotation'] else 'off'} {r['estimate']} {r['integrator']}"
 
 
 def sweep(ctx) -> dict:
@@ -200,11 +214,11 @@ def sweep(ctx) -> dict:
         return ctx.extras["friction"]
     ctx.init("f64")
     rows = []
-    for rot, est in _variants(ctx.level):
-        mat = WHEAT.with_(rotation=rot, velocity_estimate=est)
+    for rot, est, integ in _variants(ctx.level):
+        mat = WHEAT.with_(rotation=rot, velocity_estimate=est, tangential_integrator=integ)
         lim = time_step_limits(mat)
         lam = lambda_max(cluster_model(mat))
-        dts = [f * 2.0 / lam for f in _factors(ctx.level, est)] + [lim["dt_default"]]
+        dts = [f * 2.0 / lam for f in _factors(ctx.level, est, integ)] + [lim["dt_default"]]
         for dt in sorted(set(dts)):
             r = run_cluster(mat, dt)
             ser = r["series"]
@@ -215,7 +229,7 @@ def sweep(ctx) -> dict:
                 accepted = True
             except Exception:
                 accepted = False
-            rows.append(dict(rotation=rot, estimate=est, dt_s=dt, lambda_max=lam, lambda_dt=lam * dt,
+            rows.append(dict(rotation=rot, estimate=est, integrator=integ, dt_s=dt, lambda_max=lam, lambda_dt=lam * dt,
                              dt_over_default=dt / lim["dt_default"], default_dt=dt == lim["dt_default"],
                              accepted_without_unsafe=accepted, residual_initial=r["initial"],
                              residual_first=ser[0] if ser else None, residual_final=ser[-1] if ser else None,
@@ -223,12 +237,13 @@ def sweep(ctx) -> dict:
                              wall_s=r["wall_s"], steps=r["steps"], viscous_share=r["viscous_share"],
                              dt_tangential_single_s=min(lim["dt_tangential_pair"], lim["dt_tangential_wall"]),
                              dt_limit_s=lim["dt_limit"], dt_default_s=lim["dt_default"]))
-        ctx.log(f"  friction: rotation={rot} {est}: {len(dts)} dt values done")
+        ctx.log(f"  friction: rotation={rot} {est} {integ}: {len(dts)} dt values done")
     bed = []
     if ctx.level == "full":  # ~10 s of JIT per bed run: the quick report keeps the eigen analysis only
-        for est, f in (("predicted", 1.0), ("predicted", 0.8), ("predicted", 0.6),
-                       ("predicted_all", 1.0), ("predicted_all", 0.5)):
-            bed.append(run_bed(ctx, est, f))
+        for est, f, integ in (("predicted", 1.0, "explicit"), ("predicted", 0.8, "explicit"),
+                              ("predicted", 0.6, "explicit"), ("predicted_all", 1.0, "explicit"),
+                              ("predicted_all", 0.5, "explicit"), ("predicted", 1.0, "exponential")):
+            bed.append(run_bed(ctx, est, f, integ=integ))
         ctx.log("  friction: settled bed with rotation done")
     out = dict(rows=rows, bed=bed)
     ctx.extras["friction"] = out
@@ -238,15 +253,17 @@ def sweep(ctx) -> dict:
 def thresholds(rows) -> dict:
     """Per (rotation, estimate): largest stable and smallest unstable lambda dt."""
     out = {}
-    for key in sorted({(r["rotation"], r["estimate"]) for r in rows}):
-        sel = [r for r in rows if (r["rotation"], r["estimate"]) == key]
+    for key in sorted({(r["rotation"], r["estimate"], r["integrator"]) for r in rows}):
+        sel = [r for r in rows if (r["rotation"], r["estimate"], r["integrator"]) == key]
         st = [r["lambda_dt"] for r in sel if r["stable"]]
         un = [r["lambda_dt"] for r in sel if not r["stable"]]
         d = [r for r in sel if r["default_dt"]][0]
-        out[f"rotation={'on' if key[0] else 'off'} {key[1]}"] = dict(
-            rotation=key[0], estimate=key[1], largest_stable_lambda_dt=max(st) if st else None,
+        theory = math.inf if key[2] == "exponential" else (1.0 if key[1] == "predicted_all" else 2.0)
+        out[_key(sel[0])] = dict(
+            rotation=key[0], estimate=key[1], integrator=key[2],
+            largest_stable_lambda_dt=max(st) if st else None,
             smallest_unstable_lambda_dt=min(un) if un else None,
-            theory_lambda_dt=1.0 if key[1] == "predicted_all" else 2.0, lambda_max=sel[0]["lambda_max"],
+            theory_lambda_dt=theory, lambda_max=sel[0]["lambda_max"],
             default_lambda_dt=d["lambda_dt"], default_stable=d["stable"], dt_default_s=d["dt_s"],
             dt_limit_s=d["dt_limit_s"], limit_lambda_dt=d["lambda_max"] * d["dt_limit_s"])
     return out
@@ -266,8 +283,7 @@ def friction_case(ctx) -> dict:
         "7 gamma/m and 3.5 gamma/m with rotation.",
         "dt as a multiple of 2/lambda_max and the default dt; rotation on/off; velocity estimate")
     for key, t in th.items():
-        sel = sorted([r for r in rows if f"rotation={'on' if r['rotation'] else 'off'} {r['estimate']}" == key],
-                     key=lambda r: r["dt_s"])
+        sel = sorted([r for r in rows if _key(r) == key], key=lambda r: r["dt_s"])
         res["tables"].append(dict(
             title=f"{key}: lambda_max = {fmt(t['lambda_max'], 4)} 1/s (2/lambda_max = "
                   f"{fmt(2 / t['lambda_max'], 3)} s); default dt {fmt(t['dt_default_s'], 3)} s, "
@@ -283,22 +299,21 @@ def friction_case(ctx) -> dict:
         columns=["variant", "largest stable lambda dt", "smallest unstable lambda dt", "theory",
                  "default dt: lambda dt", "default stable", "dt_limit: lambda dt"],
         rows=[[k, fmt(t["largest_stable_lambda_dt"]), fmt(t["smallest_unstable_lambda_dt"]),
-               f"< {t['theory_lambda_dt']:g}", fmt(t["default_lambda_dt"]), fmt(t["default_stable"]),
+               f"< {t['theory_lambda_dt']:g}" if math.isfinite(t['theory_lambda_dt']) else "any (exponential)", fmt(t["default_lambda_dt"]), fmt(t["default_stable"]),
                fmt(t["limit_lambda_dt"])] for k, t in th.items()]))
     bed = sweep(ctx).get("bed") or []
     if bed:
         res["tables"].append(dict(
             title=f"Settled drum2d bed (D 0.15 m, {bed[0]['n']} grains) at rest with rotation on, 0.1 s: "
                   "viscous share of the tangential contacts (chatter drives contacts into the Coulomb branch)",
-            columns=["estimate", "dt / default", "dt (s)", "lambda_max dt", "viscous share (samples)",
+            columns=["estimate / friction", "dt / default", "dt (s)", "lambda_max dt", "viscous share (samples)",
                      "late mean", "max slip (m/s)", "wall (s)"],
-            rows=[[b["estimate"], fmt(b["factor"]), fmt(b["dt_s"]), fmt(b["lambda_dt"]),
+            rows=[[f"{b['estimate']} / {b['integrator']}", fmt(b["factor"]), fmt(b["dt_s"]), fmt(b["lambda_dt"]),
                    " ".join(fmt(v, 2) for v in b["viscous_share"]), fmt(b["viscous_share_late"]),
                    fmt(b["slip_max"]), fmt(b["wall_s"])] for b in bed]))
     series_h, series_t = {}, {}
     for key in th:
-        sel = sorted([r for r in rows if f"rotation={'on' if r['rotation'] else 'off'} {r['estimate']}" == key],
-                     key=lambda r: r["dt_s"])
+        sel = sorted([r for r in rows if _key(r) == key], key=lambda r: r["dt_s"])
         series_h[key] = ([r["lambda_dt"] for r in sel], [r["residual_final"] for r in sel])
         series_t[key] = ([r["wall_s"] for r in sel], [r["residual_final"] for r in sel])
     pdir = ctx.plot_dir
@@ -313,13 +328,14 @@ def friction_case(ctx) -> dict:
     for key, t in th.items():
         text.append(dict(
             text=f"tangential friction, {key}: stable up to lambda dt = {fmt(t['largest_stable_lambda_dt'], 3)}, "
-                 f"chatters from {fmt(t['smallest_unstable_lambda_dt'], 3)} (theory {t['theory_lambda_dt']:g}); "
+                 f"chatters from {fmt(t['smallest_unstable_lambda_dt'], 3)} (theory "
+                 f"{t['theory_lambda_dt']:g}); "
                  f"the default dt {fmt(t['dt_default_s'], 3)} s sits at lambda dt = {fmt(t['default_lambda_dt'], 3)}: "
                  f"{'stable' if t['default_stable'] else 'UNSTABLE (silent chatter)'}",
             key=None, value=None))
     for key in th:
         bad = [r for r in rows if r["accepted_without_unsafe"] and not r["stable"]
-               and f"rotation={'on' if r['rotation'] else 'off'} {r['estimate']}" == key]
+               and _key(r) == key]
         if not bad:
             continue
         r = min(bad, key=lambda r: r["dt_s"])
@@ -329,8 +345,8 @@ def friction_case(ctx) -> dict:
                  f"chatters in the cluster (lambda_max dt = {fmt(r['lambda_dt'], 3)}): the limit uses the "
                  "single-contact rate", key=None, value=None))
     if bed:
-        b1 = [b for b in bed if b["estimate"] == "predicted" and b["factor"] == 1.0]
-        b8 = [b for b in bed if b["estimate"] == "predicted" and b["factor"] == 0.8]
+        b1 = [b for b in bed if b["estimate"] == "predicted" and b["factor"] == 1.0 and b["integrator"] == "explicit"]
+        b8 = [b for b in bed if b["estimate"] == "predicted" and b["factor"] == 0.8 and b["integrator"] == "explicit"]
         if b1 and b8:
             text.append(dict(
                 text=f"settled drum bed with rotation at the default dt: lambda_max dt = {fmt(b1[0]['lambda_dt'], 3)}, "

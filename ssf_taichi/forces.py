@@ -1,0 +1,372 @@
+"""Force terms: what the step body sums (docs/model.md section 1).
+
+Contract: a force term is a `@ti.data_oriented` object with
+  - `name` (str) and `bind(sim)`: called once by the Simulation, which passes itself (state
+    fields `sim.s`, neighbour list `sim.nl`, material, dt); the term allocates what it needs,
+  - `apply(t, dt)` (`@ti.func` of top-level loops): ADD its forces (N) into `s.f[i]` and torques
+    (N m) into `s.tq[i]` of the grains (the Simulation has set f = m g and tq = 0 before the
+    first term); it may read every state field and must not move particles,
+  - `stats(i, t, dt)` (`@ti.func`, optional through `has_stats`): (deepest overlap / contact
+    distance, contacts with tangential slip, of them in the viscous branch) of grain i, for the
+    diagnostics pass only (never in the step),
+  - `dt_limit(material)` (s or None): a bound on the DEM step this term's stiffness imposes.
+The Simulation sums a compile-time list of terms; a physics module adds its own terms through
+`PhysicsModule.force_terms()` without editing the engine.
+
+Terms here: `PairContacts` (grain-grain, each pair once along the Verlet list; reactions stored
+directly in serial kernels, gathered through the reverse list in parallel ones, both
+reproducible), `GeometryContacts` (grains against prescribed-motion geometry particles;
+`normal_only` for blades), `WallContacts` (analytic walls of the model), `ExternalForce` (a
+per-grain force field a module writes). All use the pure laws of contact.py.
+"""
+
+import taichi as ti
+
+from .contact import normal_force, spin_velocity, tangential_force, torque, viscous_coefficient
+from .material import BED_FACTOR
+
+
+@ti.data_oriented
+class ForceTerm:
+    name = "term"
+    has_stats = False
+
+    def bind(self, sim) -> None:
+        self.sim = sim
+        self.s = sim.s
+        self.mat = sim.material
+
+    def dt_limit(self, material) -> float | None:
+        return None
+
+    def nbytes(self) -> int:
+        return 0
+
+
+@ti.data_oriented
+class _ContactTerm(ForceTerm):
+    """Shared contact evaluation: normal spring-dashpot plus regularised Coulomb friction."""
+    has_stats = True
+    track_overlap = True
+
+    def bind(self, sim):
+        super().bind(sim)
+        self.nl = sim.nl
+        m = self.mat
+        self.bed = BED_FACTOR[bool(m.rotation)]
+        self.spin_factor = m.spin_factor
+
+    @ti.func
+    def vel_n(self, i):
+        """Grain velocity used by the normal dashpot (lagged or predicted, Material)."""
+        v = self.s.v[i]
+        if ti.static(self.s.predicted):
+            v = self.s.v_est[i]
+        return v
+
+    @ti.func
+    def vel_t(self, i):
+        """Grain velocity used by the tangential law (lagged unless 'predicted_all')."""
+        v = self.s.v[i]
+        if ti.static(self.s.predict_tangential):
+            v = self.s.v_est[i]
+        return v
+
+    @ti.func
+    def spin(self, i):
+        w = self.s.w[i]
+        if ti.static(self.s.predict_tangential):
+            w = self.s.w_est[i]
+        return w
+
+    @ti.func
+    def law(self, delta, n, vrel_n, vrel_t, mu, g, normal_only: ti.template()):
+        """(contact force on i, tangential part, 1 if viscous branch, 1 if slipping);
+        g: the viscous coefficient for this step (kg/s)."""
+        fn = normal_force(delta, vrel_n.dot(n), self.mat.k_n, self.mat.eta_n,
+                          ti.static(self.mat.clamp_normal))
+        ft = ti.zero(n)
+        visc = 0
+        has_t = 0
+        if ti.static(not normal_only):
+            vt = vrel_t - vrel_t.dot(n) * n
+            ft, visc = tangential_force(vt, fn, mu, g)
+            if vt.norm_sqr() > 0:
+                has_t = 1
+        return fn * n + ft, ft, visc, has_t
+
+    @ti.func
+    def gamma_step(self, kind: ti.template(), i, im_j, dt):
+        """Viscous coefficient (kg/s) over this step for a contact of grain i (kind 0: with a
+        grain of inverse mass im_j, 1: with a wall or geometry particle): precomputed by the
+        Simulation when all grains have one mass, else per contact (contact.viscous_coefficient)."""
+        gamma = self.mat.gamma_pp if ti.static(kind == 0) else self.mat.gamma_pw
+        g = gamma
+        if ti.static(self.sim.uniform_mass or not self.mat.exponential_friction):
+            g = self.sim.gamma_eff[kind]
+        else:
+            inv_m_t = (self.s.inv_mass[i] + im_j) * ti.static(self.spin_factor)
+            g = viscous_coefficient(gamma, inv_m_t, dt, self.bed, True)
+        return g
+
+    @ti.func
+    def with_body(self, i, j, dt, kind: ti.template(), normal_only: ti.template()):
+        """Contact of grain i with particle j (kind 0: a grain, its spin counts; kind 1: a
+        geometry particle, infinite mass, no spin). Returns (in contact, force on i, n x F_t,
+        overlap / contact distance, viscous flag, slipping flag). Partner velocities are read
+        only for touching pairs."""
+        s = self.s
+        dx = s.x[i] - s.x[j]
+        ri = s.radius[i]
+        rj = s.radius[j]
+        rs = ri + rj
+        d2 = dx.norm_sqr()
+        fc = ti.zero(dx)
+        tn = ti.Vector.zero(s.real, s.spin_n)
+        ov = 0.0
+        visc = 0
+        has_t = 0
+        hit = 0
+        if d2 < rs * rs and d2 > 0:
+            hit = 1
+            dist = ti.sqrt(d2)
+            n = dx / dist
+            delta = rs - dist
+            vj_n = s.v[j]
+            vj_t = vj_n
+            im_j = 0.0
+            mu = self.mat.mu_pw
+            if ti.static(kind == 0):
+                vj_n = self.vel_n(j)
+                vj_t = self.vel_t(j)
+                im_j = s.inv_mass[j]
+                mu = self.mat.mu_pp
+            vrel_t = self.vel_t(i) - vj_t
+            if ti.static(s.rotation):
+                vrel_t += spin_velocity(self.spin(i), -ri * n)
+                if ti.static(kind == 0):
+                    vrel_t -= spin_velocity(self.spin(j), rj * n)
+            g = self.gamma_step(kind, i, im_j, dt)
+            fc_, ft, visc_, has_t_ = self.law(delta, n, self.vel_n(i) - vj_n, vrel_t, mu, g, normal_only)
+            fc, visc, has_t = fc_, visc_, has_t_
+            if ti.static(s.rotation):
+                tn = torque(n, ft)
+            ov = delta / rs
+        return hit, fc, tn, ov, visc, has_t
+
+
+@ti.data_oriented
+class PairContacts(_ContactTerm):
+    """Grain-grain contacts along the half Verlet list (mu_pp, gamma_pp)."""
+    name = "pairs"
+
+    def __init__(self, gather: bool):
+        self.gather = bool(gather)
+
+    def bind(self, sim):
+        super().bind(sim)
+        if self.gather:
+            n = max(self.s.n, 1) * self.nl.cap
+            self.pf = ti.Vector.field(self.s.dim, self.s.real, n)
+            self.ptn = ti.Vector.field(self.s.spin_n, self.s.real, n) if self.s.rotation else None
+
+    def nbytes(self) -> int:
+        if not self.gather:
+            return 0
+        b = 8 if self.s.real == ti.f64 else 4
+        return max(self.s.n, 1) * self.nl.cap * b * (self.s.dim + (self.s.spin_n if self.s.rotation else 0))
+
+    @ti.func
+    def pair(self, i, j, dt):
+        return self.with_body(i, j, dt, 0, False)
+
+    @ti.func
+    def apply(self, t, dt):
+        s = self.s
+        nl = self.nl
+        for i in range(s.n):
+            fi = ti.zero(s.f[i])
+            tqi = ti.Vector.zero(s.real, s.spin_n)
+            ri = s.radius[i]
+            ov = 0.0
+            for k in range(nl.n_nbr[i]):
+                p = i * nl.cap + k
+                j = nl.nbr[p]
+                hit, fc, tn, ovk, _v, _h = self.pair(i, j, dt)
+                fi += fc
+                if ti.static(s.rotation):
+                    tqi -= ri * tn
+                if ti.static(self.gather):
+                    self.pf[p] = fc
+                    if ti.static(s.rotation):
+                        self.ptn[p] = tn
+                elif hit:
+                    s.f[j] -= fc
+                    if ti.static(s.rotation):
+                        s.tq[j] -= s.radius[j] * tn
+                ov = ti.max(ov, ovk)
+            s.f[i] += fi
+            if ti.static(s.rotation):
+                s.tq[i] += tqi
+            if ti.static(self.track_overlap):
+                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+        if ti.static(self.gather):
+            for j in range(s.n):
+                fj = ti.zero(s.f[j])
+                tqj = ti.Vector.zero(s.real, s.spin_n)
+                for q in range(nl.n_rev[j]):
+                    p = nl.rev[j * nl.rcap + q]
+                    fj -= self.pf[p]
+                    if ti.static(s.rotation):
+                        tqj -= self.ptn[p]
+                s.f[j] += fj
+                if ti.static(s.rotation):
+                    s.tq[j] += s.radius[j] * tqj
+
+    @ti.func
+    def stats(self, i, t, dt):
+        nl = self.nl
+        ov = 0.0
+        nt = 0
+        nv = 0
+        for k in range(nl.n_nbr[i]):
+            hit, _f, _tn, ovk, v, h = self.pair(i, nl.nbr[i * nl.cap + k], dt)
+            ov = ti.max(ov, ovk)
+            nt += h
+            nv += v
+        return ov, nt, nv
+
+
+@ti.data_oriented
+class GeometryContacts(_ContactTerm):
+    """Grains against prescribed-motion geometry particles (mu_pw, gamma_pw; infinite mass).
+    normal_only: no tangential force (a blade that only pushes)."""
+    name = "geometry"
+
+    def __init__(self, normal_only: bool = False):
+        self.normal_only = bool(normal_only)
+
+    @ti.func
+    def body(self, i, j, dt):
+        return self.with_body(i, j, dt, 1, self.normal_only)
+
+    @ti.func
+    def apply(self, t, dt):
+        s = self.s
+        nl = self.nl
+        for i in range(s.n):
+            fi = ti.zero(s.f[i])
+            tqi = ti.Vector.zero(s.real, s.spin_n)
+            ov = 0.0
+            for k in range(nl.n_gnbr[i]):
+                _hit, fc, tn, ovk, _v, _h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)
+                fi += fc
+                if ti.static(s.rotation):
+                    tqi -= s.radius[i] * tn
+                ov = ti.max(ov, ovk)
+            s.f[i] += fi
+            if ti.static(s.rotation):
+                s.tq[i] += tqi
+            if ti.static(self.track_overlap):
+                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    @ti.func
+    def stats(self, i, t, dt):
+        nl = self.nl
+        ov = 0.0
+        nt = 0
+        nv = 0
+        for k in range(nl.n_gnbr[i]):
+            _hit, _f, _tn, ovk, v, h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)
+            ov = ti.max(ov, ovk)
+            nt += h
+            nv += v
+        return ov, nt, nv
+
+
+@ti.data_oriented
+class WallContacts(_ContactTerm):
+    """Grains against the model's analytic walls (mu_pw, gamma_pw; the wall has infinite mass).
+    The overlap reported is relative to the grain diameter."""
+    name = "walls"
+
+    def __init__(self, walls):
+        self.walls = list(walls)
+
+    @ti.func
+    def wall(self, i, w: ti.template(), t, dt):
+        s = self.s
+        xi = s.x[i]
+        ri = s.radius[i]
+        gap, n, vw = w.query(xi, t)
+        delta = ri - gap
+        fc = ti.zero(xi)
+        tn = ti.Vector.zero(s.real, s.spin_n)
+        visc = 0
+        has_t = 0
+        ov = 0.0
+        if delta > 0:
+            vrel_t = self.vel_t(i) - vw
+            if ti.static(s.rotation):
+                vrel_t += spin_velocity(self.spin(i), -ri * n)
+            g = self.gamma_step(1, i, 0.0, dt)
+            fc, ft, visc, has_t = self.law(delta, n, self.vel_n(i) - vw, vrel_t, self.mat.mu_pw,
+                                           g, False)
+            if ti.static(s.rotation):
+                tn = torque(n, ft)
+            ov = delta / (2 * ri)
+        return fc, tn, ov, visc, has_t
+
+    @ti.func
+    def apply(self, t, dt):
+        s = self.s
+        for i in range(s.n):
+            fi = ti.zero(s.f[i])
+            tqi = ti.Vector.zero(s.real, s.spin_n)
+            ov = 0.0
+            for w in ti.static(self.walls):
+                fc, tn, ovk, _v, _h = self.wall(i, w, t, dt)
+                fi += fc
+                if ti.static(s.rotation):
+                    tqi -= s.radius[i] * tn
+                ov = ti.max(ov, ovk)
+            s.f[i] += fi
+            if ti.static(s.rotation):
+                s.tq[i] += tqi
+            if ti.static(self.track_overlap):
+                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    @ti.func
+    def stats(self, i, t, dt):
+        ov = 0.0
+        nt = 0
+        nv = 0
+        for w in ti.static(self.walls):
+            _f, _tn, ovk, v, h = self.wall(i, w, t, dt)
+            ov = ti.max(ov, ovk)
+            nt += h
+            nv += v
+        return ov, nt, nv
+
+
+@ti.data_oriented
+class ExternalForce(ForceTerm):
+    """A per-grain force field `f_ext` (N, dim) in N that a module or the user writes (e.g. gas
+    drag); added every step. `set(f)` writes it from numpy."""
+    name = "external"
+
+    def bind(self, sim):
+        super().bind(sim)
+        dim = self.s.dim
+        self.f_ext = self.s.add("external", "f_ext", self.s.real, dim)
+
+    def set(self, f):
+        import numpy as np
+        a = np.zeros((max(self.s.n, 1), self.s.dim))
+        a[:self.s.n] = f
+        self.f_ext.from_numpy(a)
+
+    @ti.func
+    def apply(self, t, dt):
+        for i in range(self.s.n):
+            self.s.f[i] += self.f_ext[i]

@@ -1,0 +1,125 @@
+"""Verlet neighbour lists with a skin, built from the cell grid (docs/model.md section 1.5).
+
+Contract: `VerletList(state, grid, skin, cap_pairs, cap_geometry, reverse)` owns, for the N grains,
+  nbr (N * cap_pairs,), n_nbr (N,)      grain neighbours j > i with |x_i - x_j| < r_i + r_j + skin,
+  gnbr (N * cap_geometry,), n_gnbr (N,) geometry particles within r_i + r_g + skin,
+  rev (N * cap_rev,), n_rev (N,)        (reverse=True) for each grain j, the list slots p = i *
+                                        cap_pairs + k of the pairs (i < j) that hold j, so that a
+                                        parallel kernel can gather reactions without atomics,
+  x_ref (N + NG, dim)                   positions at the last build,
+  rebuild[None]                         1 when a particle has moved more than skin / 2 since the
+                                        last build (set by `flag_moved`), or after `invalidate`,
+  overflow[None]                        a grain whose list exceeded its capacity, else -1.
+`build(sort_cells)` is a `@ti.func` made of top-level loops whose ranges are empty unless the
+rebuild flag is set, so one kernel (serial or parallel) can call it every step. List order
+follows the (sorted) cell grid, so forces summed along the lists are reproducible bit for bit.
+A pair closer than r_i + r_j at any moment between builds is in the list: no particle moves more
+than skin / 2 (so no pair approaches by more than skin) without a rebuild.
+"""
+
+import taichi as ti
+
+
+@ti.data_oriented
+class VerletList:
+    def __init__(self, state, grid, skin: float, cap_pairs: int, cap_geometry: int,
+                 reverse: bool):
+        self.s, self.grid = state, grid
+        self.skin = float(skin)
+        self.cap = int(cap_pairs)
+        self.gcap = int(cap_geometry)
+        self.rcap = int(cap_pairs) + 4  # j's lower neighbours: as many as its upper ones on average
+        self.reverse = bool(reverse)
+        n = max(state.n, 1)
+        self.nbr = ti.field(ti.i32, n * self.cap)
+        self.n_nbr = ti.field(ti.i32, n)
+        self.gnbr = ti.field(ti.i32, n * self.gcap)
+        self.n_gnbr = ti.field(ti.i32, n)
+        if self.reverse:
+            self.rev = ti.field(ti.i32, n * self.rcap)
+            self.n_rev = ti.field(ti.i32, n)
+        self.x_ref = ti.Vector.field(state.dim, state.real, max(state.nt, 1))
+        self.rebuild = ti.field(ti.i32, ())
+        self.overflow = ti.field(ti.i32, ())
+        self.builds = ti.field(ti.i64, ())
+        self.rebuild[None] = 1
+        self.overflow[None] = -1
+
+    @property
+    def nbytes(self) -> int:
+        n = max(self.s.n, 1)
+        b = 4 * n * (self.cap + self.gcap + 2 + (self.rcap + 1 if self.reverse else 0))
+        return b + self.s.dim * (8 if self.s.real == ti.f64 else 4) * max(self.s.nt, 1)
+
+    def invalidate(self):
+        """Force a rebuild before the next force evaluation (positions were set from outside)."""
+        self.rebuild[None] = 1
+
+    @ti.func
+    def moved(self, i, xi) -> ti.i32:
+        """1 if particle i at xi is more than skin / 2 from where the list was built."""
+        d = xi - self.x_ref[i]
+        return ti.cast(d.norm_sqr() > (0.5 * self.skin) ** 2, ti.i32)
+
+    @ti.func
+    def flag_moved(self, i, xi):
+        if self.moved(i, xi):
+            self.rebuild[None] = 1
+
+    @ti.func
+    def build(self, sort_cells: ti.template()):
+        s = self.s
+        g = self.grid
+        active = self.rebuild[None]
+        g.build(s.x, s.nt, sort_cells, active)
+        n = s.n * active
+        for i in range(n):
+            xi = s.x[i]
+            ri = s.radius[i]
+            cnt = 0
+            gcnt = 0
+            cf = g.pcell[i]
+            for r in ti.static(g.row_offsets()):
+                for k in range(g.start[cf + r - 1], g.start[cf + r + 2]):
+                    j = g.sorted[k]
+                    if j > i:
+                        cut = ri + s.radius[j] + self.skin
+                        if (xi - s.x[j]).norm_sqr() < cut * cut:
+                            if j < s.n:
+                                if cnt < self.cap:
+                                    self.nbr[i * self.cap + cnt] = j
+                                cnt += 1
+                            else:
+                                if gcnt < self.gcap:
+                                    self.gnbr[i * self.gcap + gcnt] = j
+                                gcnt += 1
+            self.n_nbr[i] = ti.min(cnt, self.cap)
+            self.n_gnbr[i] = ti.min(gcnt, self.gcap)
+            if cnt > self.cap or gcnt > self.gcap:
+                ti.atomic_max(self.overflow[None], i)
+        nt = s.nt * active
+        for i in range(nt):
+            self.x_ref[i] = s.x[i]
+        if ti.static(self.reverse):
+            for j in range(n):
+                xj = s.x[j]
+                rj = s.radius[j]
+                cnt = 0
+                cf = g.pcell[j]
+                for r in ti.static(g.row_offsets()):
+                    for k in range(g.start[cf + r - 1], g.start[cf + r + 2]):
+                        i = g.sorted[k]
+                        if i < j:
+                            cut = s.radius[i] + rj + self.skin
+                            if (s.x[i] - xj).norm_sqr() < cut * cut:
+                                for q in range(self.n_nbr[i]):
+                                    if self.nbr[i * self.cap + q] == j:
+                                        if cnt < self.rcap:
+                                            self.rev[j * self.rcap + cnt] = i * self.cap + q
+                                        cnt += 1
+                self.n_rev[j] = ti.min(cnt, self.rcap)
+                if cnt > self.rcap:
+                    ti.atomic_max(self.overflow[None], j)
+        if active:
+            self.rebuild[None] = 0
+            self.builds[None] += 1
