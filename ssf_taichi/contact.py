@@ -1,4 +1,4 @@
-"""Pure contact laws (SPEC section 1, thesis Eq. 2.1, 2.4, 3.5).
+"""Pure contact laws (docs/model.md sections 1.2-1.4, thesis Eq. 2.1, 2.4, 3.5).
 
 Contract: each function is a `@ti.func` of overlap, relative velocity and parameters only; it
 reads no field, so the same law serves particle-particle, particle-wall and particle-geometry
@@ -52,7 +52,7 @@ def viscous_coefficient(gamma, inv_m_t, dt, bed, exponential: ti.template()):
     the mean force of the exact exponential decay of the slip over the step under a viscous
     force (rate gamma inv_m_t, 1/s), inv_m_t: tangential inverse mass of the contact point pair
     (1/kg; sum over bodies of 1/m + R^2/I), bed: bed factor that bounds a grain's several
-    contacts (docs/model.md section 1.4). Stable at any dt; -> gamma as dt -> 0."""
+    contacts (docs/model.md sections 1.4 and 1.6). Stable at any dt; -> gamma as dt -> 0."""
     g = gamma
     if ti.static(exponential):
         x = bed * gamma * inv_m_t * dt

@@ -15,7 +15,8 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     gathered through the reverse list: no atomics on forces, so results are reproducible bit
     for bit at any thread count). Both are deterministic; the default is chosen by size/arch.
   - Every `check_every` steps (and at the end of each `advance`) the guards run: NaN/inf,
-    overlap above `overlap_limit` x contact distance (tracked every step), kinetic-energy
+    overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
+    unless `track_overlap=False`, else seen at the checks only), kinetic-energy
     runaway, a particle outside the grid box, grid-cell or neighbour-list overflow; each raises
     `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
@@ -66,7 +67,7 @@ class Simulation:
                  kernel: str | None = None, integrator=None, check_every: int = 200,
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,
                  skin: float | None = None, neighbour_capacity: int | None = None,
-                 fused: bool | None = None, half_pairs=None):
+                 track_overlap: bool = True, fused: bool | None = None, half_pairs=None):
         self.model = model
         mat = model.material
         self.material = mat
@@ -131,7 +132,10 @@ class Simulation:
             self.terms.append(WallContacts(model.walls))
         for m in model.modules:
             self.terms += list(m.force_terms())
+        self.track_overlap = bool(track_overlap)
         for term in self.terms:
+            if hasattr(term, "track_overlap"):
+                term.track_overlap = self.track_overlap
             term.bind(self)
         # diagnostics
         self.nan_idx = ti.field(ti.i32, ())
@@ -495,6 +499,19 @@ class Simulation:
         self.s.set_mass(m, r)
         self.nl.invalidate()
 
+    def contact_set(self, gap: float = 0.0):
+        """The shared ContactSet of this simulation for a surface gap (m): modules asking for the
+        same gap get the same set, built once per step (contact_set.py)."""
+        from .contact_set import ContactSet
+        sets = self.__dict__.setdefault("_contact_sets", {})
+        key = float(gap)
+        if key not in sets:
+            sets[key] = ContactSet(self, gap=key)
+        return sets[key]
+
     def nbytes(self) -> int:
+        """Bytes of device memory: state (module fields included), grid, lists, force terms,
+        shared contact sets, plus what modules hold besides (stored trajectory frames)."""
         return (self.s.nbytes() + self.grid.nbytes + self.nl.nbytes
-                + sum(t.nbytes() for t in self.terms) + sum(m.nbytes() for m in self.model.modules))
+                + sum(t.nbytes() for t in self.terms) + sum(m.extra_nbytes() for m in self.model.modules)
+                + sum(c.nbytes() for c in self.__dict__.get("_contact_sets", {}).values()))

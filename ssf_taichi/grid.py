@@ -1,4 +1,4 @@
-"""Dense uniform cell grid rebuilt every step by counting sort (SPEC section 1).
+"""Dense uniform cell grid built by counting sort (docs/model.md section 1.7).
 
 Contract: `CellGrid(lo, hi, cell_size, n_items, capacity)` owns the fields
   count   (n_cells,)    particles per cell,
@@ -8,8 +8,10 @@ Contract: `CellGrid(lo, hi, cell_size, n_items, capacity)` owns the fields
 and flags `overflow_cell[None]` (a cell whose count exceeded `capacity`, else -1) and
 `outside[None]` (a particle outside the grid box, else -1, counted in the nearest edge cell).
 `build(x, n)` is a `@ti.func` made of top-level loops, so a kernel can call it once per step
-(parallel) or inside a serial step loop (fused small-N mode). `for_neighbours` is used by the
-contact kernels via `cell_of`/`stencil`. Cell size must be >= the largest contact distance.
+(parallel) or inside a serial step loop (fused small-N mode). `for_each_neighbour(i, body, ctx)`
+is the one neighbour iterator: the Verlet list (neighbours.py) and the contact set of the
+scalar-field modules (contact_set.py) are built through it. Cell size must be >= the largest
+distance a caller looks for (contact distance plus skin or gap).
 """
 
 import math
@@ -142,6 +144,19 @@ class CellGrid:
                     self.sorted[s0 + b + 1] = self.sorted[s0 + b]
                     b -= 1
                 self.sorted[s0 + b + 1] = key
+
+    @ti.func
+    def for_each_neighbour(self, i, body: ti.template(), ctx: ti.template()):
+        """The one neighbour iterator: calls `body(ctx, i, j)` (a `@ti.func`, e.g. a method of
+        the data-oriented object `ctx`) for every particle j != i in the 3^dim stencil of i's
+        cell, in cell order (ids ascending inside a cell after a sorted build). Callers filter
+        by distance; the grid must be current (`build`)."""
+        cf = self.pcell[i]
+        for r in ti.static(self.row_offsets()):
+            for k in range(self.start[cf + r - 1], self.start[cf + r + 2]):
+                j = self.sorted[k]
+                if j != i:
+                    body(ctx, i, j)
 
     @ti.kernel
     def build_kernel(self, x: ti.template(), n: ti.i32):

@@ -1,4 +1,4 @@
-"""Time integrators behind one interface (docs/model.md section 1.3).
+"""Time integrators behind one interface (docs/model.md section 1.5).
 
 Contract: an integrator is bound to a Simulation (`bind(sim)`) and provides
   - `name`, `moves_grains` (bool: False means the DEM guards have nothing to check),

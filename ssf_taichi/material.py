@@ -1,4 +1,4 @@
-"""Contact material parameters (SPEC section 1) and the time-step limits they imply.
+"""Contact material parameters (docs/model.md sections 1.1-1.2 and 1.6) and the time-step limits they imply.
 
 Contract: `Material` is a frozen dataclass in SI units; `time_step_limits(material)` returns the
 analytic contact times and explicit stability limits, `default_dt` the step a run uses when the
@@ -21,7 +21,7 @@ SAFETY_TANGENTIAL = 0.9
 BED_FACTOR = {False: 2.0, True: 2.5}
 STEPS_PER_CONTACT = 100      # thesis: dt = 2e-5 s ~ t_n / 100
 MIN_STEPS_PER_CONTACT = 10   # a user dt giving fewer steps per contact than this is refused
-TANGENTIAL_INTEGRATORS = ("exponential", "explicit")
+TANGENTIAL_INTEGRATORS = ("auto", "exponential", "explicit")
 
 
 @dataclass(frozen=True)
@@ -35,10 +35,12 @@ class Material:
     dashpot pulls) instead of the thesis' unclamped law. velocity_estimate: 'lagged' evaluates
     the damping terms at the lagged half-step velocity v(t - dt/2) (thesis leap-frog);
     'predicted' at v(t - dt/2) + a(t - dt) dt/2, a second-order estimate of v(t).
-    tangential_integrator: 'exponential' (default) integrates the viscous friction branch over
-    the step as the exact exponential decay of the slip, with a bed factor, so it is stable at
-    any dt (docs/model.md section 1.4: gamma_eff = gamma (1 - exp(-x)) / x, x = BED lambda dt);
-    'explicit' is the thesis' forward evaluation gamma |v_t|, stable for BED lambda dt < 2.
+    tangential_integrator: 'exponential' integrates the viscous friction branch over the step as
+    the exact exponential decay of the slip, with a bed factor, so it is stable at any dt
+    (docs/model.md section 1.4: gamma_eff = gamma (1 - exp(-x)) / x, x = BED lambda dt);
+    'explicit' is the thesis' forward evaluation gamma |v_t|, stable for BED lambda dt < 2;
+    'auto' (default) is explicit without rotation (the thesis' scheme, stable at t_n/100) and
+    exponential with rotation (where the explicit term would need a 4x smaller step).
     """
     d_p: float = 4.9e-3
     mass: float = 7.2e-5
@@ -51,7 +53,7 @@ class Material:
     rotation: bool = False
     clamp_normal: bool = False
     velocity_estimate: str = "predicted"
-    tangential_integrator: str = "exponential"
+    tangential_integrator: str = "auto"
 
     def __post_init__(self):
         for name in ("d_p", "mass", "k_n"):
@@ -74,6 +76,9 @@ class Material:
 
     @property
     def exponential_friction(self) -> bool:
+        """Whether the viscous friction branch is integrated exponentially (see the class doc)."""
+        if self.tangential_integrator == "auto":
+            return bool(self.rotation)
         return self.tangential_integrator == "exponential"
 
     @property
@@ -125,7 +130,7 @@ def tangential_rate(gamma: float, m: float, rotation: bool, wall: bool) -> float
     """Eigenvalue lambda (1/s) of the explicit viscous tangential term for one contact:
     gamma * (sum 1/m + sum R^2/I); 2 gamma/m (pair, no spin), 7 gamma/m (pair, spins),
     gamma/m and 3.5 gamma/m against an infinite-mass wall."""
-    per_body = 1.0 / m + (2.5 / m if rotation else 0.0)
+    per_body = 1.0 / m + (1.0 / (INERTIA_FACTOR * m) if rotation else 0.0)
     return gamma * per_body * (1 if wall else 2)
 
 

@@ -20,13 +20,15 @@ from .errors import SSFInputError
 from .material import Material
 from .walls import Rotation
 
-GRAVITY = 9.81
+from .constants import GRAVITY  # noqa: E402,F401 - re-exported (tests import model.GRAVITY)
 SETTLED_OVERLAP_TOLERANCE = 0.5  # = Simulation's default overlap_limit
 
 
-@dataclass
+@dataclass(frozen=True)
 class Model:
-    """Time-invariant description of a simulation (plus the initial state arrays)."""
+    """Frozen description of a simulation: what the scene built (grains' initial state, geometry,
+    motions, walls, modules, grid box). Its arrays are read-only; a Simulation copies them into
+    its State. Use `dataclasses.replace(model, ...)` for a variant."""
     dim: int
     material: Material
     x: np.ndarray
@@ -192,21 +194,24 @@ class ModelBuilder:
         if h < 2 * rmax * (1 - 1e-9):
             raise SSFInputError(f"cell_size must be >= the largest diameter {2 * rmax:.4g} m; got {h:.4g} m")
         margin = h
-        model.lo = tuple(float(c) - margin for c in np.asarray(lo, float))
-        model.hi = tuple(float(c) + margin for c in np.asarray(hi, float))
-        model.cell_size = h
+        put = lambda k, v: object.__setattr__(model, k, v)  # noqa: E731 - building the frozen Model
+        put("lo", tuple(float(c) - margin for c in np.asarray(lo, float)))
+        put("hi", tuple(float(c) + margin for c in np.asarray(hi, float)))
+        put("cell_size", h)
         if cell_capacity is None:
             # spheres of diameter >= 2 r_min in a cube of edge h, plus densely packed geometry
             rmin = min(model.radius.min(initial=rmax), model.geom_radius.min(initial=rmax))
             per_axis = int(np.floor(h / (2 * rmin * 0.8))) + 1
             cell_capacity = max(8, 2 * per_axis ** d)
-        model.cell_capacity = int(cell_capacity)
+        put("cell_capacity", int(cell_capacity))
         if self.info.get("settled"):
             # grains from our own settling run carry the overlaps of a loaded bed (a grain resting
             # on a baffle tip under an arch: > 10 %); that run's guard bounded them by the run-time
             # overlap limit, which is what is checked here
             overlap_tolerance = max(overlap_tolerance, SETTLED_OVERLAP_TOLERANCE)
         self._validate(model, check_overlap, overlap_tolerance)
+        for k in ("x", "v", "w", "radius", "mass", "tag", "geom_ref", "geom_radius", "geom_motion", "geom_tag"):
+            getattr(model, k).flags.writeable = False
         return model
 
     def _validate(self, model: Model, check_overlap: bool, tol: float):

@@ -1,4 +1,4 @@
-"""Prescribed rigid motions of walls and geometry particles (docs/model.md section 2).
+"""Prescribed rigid motions of walls and geometry particles (docs/model.md sections 1.5 and 2.3).
 
 Contract (the `Motion` protocol): a motion is a frozen, hashable object with
   - `dim` (2 or 3),

@@ -1,4 +1,4 @@
-"""Verlet neighbour lists with a skin, built from the cell grid (docs/model.md section 1.5).
+"""Verlet neighbour lists with a skin, built from the cell grid (docs/model.md section 1.7).
 
 Contract: `VerletList(state, grid, skin, cap_pairs, cap_geometry, reverse)` owns, for the N grains,
   nbr (N * cap_pairs,), n_nbr (N,)      grain neighbours j > i with |x_i - x_j| < r_i + r_j + skin,
@@ -67,6 +67,38 @@ class VerletList:
             self.rebuild[None] = 1
 
     @ti.func
+    def _visit(self, i, j):
+        """Forward lists: j > i within the cut-off goes to i's pair or geometry list."""
+        s = self.s
+        if j > i:
+            cut = s.radius[i] + s.radius[j] + self.skin
+            if (s.x[i] - s.x[j]).norm_sqr() < cut * cut:
+                if j < s.n:
+                    c = self.n_nbr[i]
+                    if c < self.cap:
+                        self.nbr[i * self.cap + c] = j
+                    self.n_nbr[i] = c + 1
+                else:
+                    c = self.n_gnbr[i]
+                    if c < self.gcap:
+                        self.gnbr[i * self.gcap + c] = j
+                    self.n_gnbr[i] = c + 1
+
+    @ti.func
+    def _visit_reverse(self, j, i):
+        """Reverse list of grain j: the slots of the pairs (i < j) whose list holds j."""
+        s = self.s
+        if i < j:
+            cut = s.radius[i] + s.radius[j] + self.skin
+            if (s.x[i] - s.x[j]).norm_sqr() < cut * cut:
+                for q in range(ti.min(self.n_nbr[i], self.cap)):
+                    if self.nbr[i * self.cap + q] == j:
+                        c = self.n_rev[j]
+                        if c < self.rcap:
+                            self.rev[j * self.rcap + c] = i * self.cap + q
+                        self.n_rev[j] = c + 1
+
+    @ti.func
     def build(self, sort_cells: ti.template()):
         s = self.s
         g = self.grid
@@ -74,52 +106,23 @@ class VerletList:
         g.build(s.x, s.nt, sort_cells, active)
         n = s.n * active
         for i in range(n):
-            xi = s.x[i]
-            ri = s.radius[i]
-            cnt = 0
-            gcnt = 0
-            cf = g.pcell[i]
-            for r in ti.static(g.row_offsets()):
-                for k in range(g.start[cf + r - 1], g.start[cf + r + 2]):
-                    j = g.sorted[k]
-                    if j > i:
-                        cut = ri + s.radius[j] + self.skin
-                        if (xi - s.x[j]).norm_sqr() < cut * cut:
-                            if j < s.n:
-                                if cnt < self.cap:
-                                    self.nbr[i * self.cap + cnt] = j
-                                cnt += 1
-                            else:
-                                if gcnt < self.gcap:
-                                    self.gnbr[i * self.gcap + gcnt] = j
-                                gcnt += 1
-            self.n_nbr[i] = ti.min(cnt, self.cap)
-            self.n_gnbr[i] = ti.min(gcnt, self.gcap)
-            if cnt > self.cap or gcnt > self.gcap:
+            self.n_nbr[i] = 0
+            self.n_gnbr[i] = 0
+            g.for_each_neighbour(i, VerletList._visit, self)
+            if self.n_nbr[i] > self.cap or self.n_gnbr[i] > self.gcap:
                 ti.atomic_max(self.overflow[None], i)
+                self.n_nbr[i] = ti.min(self.n_nbr[i], self.cap)
+                self.n_gnbr[i] = ti.min(self.n_gnbr[i], self.gcap)
         nt = s.nt * active
         for i in range(nt):
             self.x_ref[i] = s.x[i]
         if ti.static(self.reverse):
             for j in range(n):
-                xj = s.x[j]
-                rj = s.radius[j]
-                cnt = 0
-                cf = g.pcell[j]
-                for r in ti.static(g.row_offsets()):
-                    for k in range(g.start[cf + r - 1], g.start[cf + r + 2]):
-                        i = g.sorted[k]
-                        if i < j:
-                            cut = s.radius[i] + rj + self.skin
-                            if (s.x[i] - xj).norm_sqr() < cut * cut:
-                                for q in range(self.n_nbr[i]):
-                                    if self.nbr[i * self.cap + q] == j:
-                                        if cnt < self.rcap:
-                                            self.rev[j * self.rcap + cnt] = i * self.cap + q
-                                        cnt += 1
-                self.n_rev[j] = ti.min(cnt, self.rcap)
-                if cnt > self.rcap:
+                self.n_rev[j] = 0
+                g.for_each_neighbour(j, VerletList._visit_reverse, self)
+                if self.n_rev[j] > self.rcap:
                     ti.atomic_max(self.overflow[None], j)
+                    self.n_rev[j] = self.rcap
         if active:
             self.rebuild[None] = 0
             self.builds[None] += 1

@@ -146,6 +146,8 @@ class TrajectoryRecorder(PhysicsModule):
     def nbytes(self) -> int:
         return sum(f.nbytes for f in self.frames) + sum(g.nbytes for g in self.geom)
 
+    extra_nbytes = nbytes
+
     def plots(self, writer) -> None:
         self.trajectory().save(writer.dir / self.filename)
 

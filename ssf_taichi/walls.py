@@ -1,4 +1,4 @@
-"""Analytic walls behind one interface (SPEC section 1; taichi_elements-style colliders).
+"""Analytic walls behind one interface (docs/model.md section 2.1; taichi_elements-style colliders).
 
 Contract: a wall is an object with
   - `query(x, t)` (`@ti.func`): for a particle centre x (m) at time t (s) returns

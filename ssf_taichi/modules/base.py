@@ -46,6 +46,11 @@ class PhysicsModule:
         return {}
 
     def nbytes(self) -> int:
+        """Memory this module uses (its per-grain fields and its contact set), bytes."""
+        return 0
+
+    def extra_nbytes(self) -> int:
+        """Memory outside the Simulation's State and shared contact sets (e.g. stored frames)."""
         return 0
 
     def force_terms(self) -> list:

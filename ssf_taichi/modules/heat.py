@@ -27,7 +27,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import taichi as ti
 
-from ..contact_set import ContactSet
 from ..errors import SSFInputError, SimulationError
 from .base import PhysicsModule
 from .history import ZERO_C_K
@@ -139,15 +138,13 @@ class HeatModule(PhysicsModule):
             if not 0 <= i < n:
                 raise SSFInputError(f"tracked particle {i} outside 0..{n - 1}")
         self._check_a_priori(sim.dim, sum(exch))
-        N = max(n, 1)
-        self.T = ti.field(ti.f64, N)
-        self.dT = ti.field(ti.f64, N)
-        self.asum = ti.field(ti.f64, N)
-        self.src = ti.field(ti.f64, N)
+        add = lambda name: sim.s.add("heat", name, ti.f64)  # noqa: E731 - per-grain, float64
+        self.T = add("T")
+        self.dT, self.asum, self.src = add("dT"), add("asum"), add("src")
         self.exch = ti.field(ti.i32, len(exch))
         self.exch.from_numpy(np.asarray(exch, np.int32))
         self.stats = ti.field(ti.f64, 2)   # [max dt_h * sum(alpha), wall heat input of the step]
-        self.cs = ContactSet(sim, gap=p.contact_gap_m)
+        self.cs = sim.contact_set(p.contact_gap_m)
         self._exch_any = sum(exch)
         # coefficients as plain floats: compile-time constants of the kernel
         self._a0, self._slope = float(p.alpha0_per_s), float(p.alpha_slope_per_s_K)
@@ -226,10 +223,7 @@ class HeatModule(PhysicsModule):
 
     # -- host ---------------------------------------------------------------------------
     def _contacts(self, sim):
-        key = getattr(sim, "contacts_key", None)  # frozen beds: rebuild only after a change
-        if key is None or key != self._cs_key:
-            self.cs.build()
-            self._cs_key = key
+        self.cs.build()  # shared: built once per step and positions
 
     def _sources(self, t0: float, t1: float) -> float:
         rates = np.zeros(max(self.n, 1))

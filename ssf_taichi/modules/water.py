@@ -27,7 +27,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import taichi as ti
 
-from ..contact_set import ContactSet
 from ..errors import SSFInputError
 from .base import PhysicsModule
 from .sampling import depth_profile
@@ -118,17 +117,16 @@ class WaterModule(PhysicsModule):
         nopass.append(1 if p.nopass_geometry else 0)
         sw = p.spray.walls if p.spray else None
         self._spray_kinds = [k for k, w in enumerate(names) if sw is None or w in sw]
-        N = max(n, 1)
-        f = lambda: ti.field(ti.f64, N)
-        self.v_abs, self.v_free, self.dep = f(), f(), f()
-        self.cap, self.F, self.D, self.R = f(), f(), f(), f()
-        self.given, self.recv, self.dfree, self.share = f(), f(), f(), f()
-        self.nb = ti.field(ti.i32, N)
-        self.blocked = ti.field(ti.i32, N)
-        self.is_wall = ti.field(ti.i32, N)
+        add = lambda name, dt=ti.f64: sim.s.add("water", name, dt)  # noqa: E731 - per-grain fields
+        self.v_abs, self.v_free, self.dep = add("v_abs"), add("v_free"), add("dep")
+        self.cap, self.F, self.D, self.R = add("cap"), add("F"), add("D"), add("R")
+        self.given, self.recv, self.dfree, self.share = add("given"), add("recv"), add("dfree"), add("share")
+        self.nb = add("nb", ti.i32)
+        self.blocked = add("blocked", ti.i32)
+        self.is_wall = add("is_wall", ti.i32)
         self.nopass = ti.field(ti.i32, len(nopass))
         self.nopass.from_numpy(np.asarray(nopass, np.int32))
-        self.cs = ContactSet(sim, gap=p.contact_gap_m)
+        self.cs = sim.contact_set(p.contact_gap_m)
         self._V0, self._kabs = float(p.V_abs0_m3), float(p.k_abs_m3_s)
         self._f = float(p.u_per_s * p.step_s)
 
@@ -240,10 +238,7 @@ class WaterModule(PhysicsModule):
 
     # -- host ---------------------------------------------------------------------------
     def _contacts(self, sim):
-        key = getattr(sim, "contacts_key", None)  # frozen beds: rebuild only after a change
-        if key is None or key != self._cs_key:
-            self.cs.build()
-            self._cs_key = key
+        self.cs.build()  # shared: built once per step and positions
 
     def wall_grains(self) -> np.ndarray:
         wi, wk = self.cs.wall_contacts()

@@ -1,4 +1,4 @@
-"""Case family: stability of the explicit viscous tangential friction (SPEC section 1).
+"""Case family: stability of the explicit viscous tangential friction (docs/model.md sections 1.4 and 1.6).
 
 System: a 2D row of four touching grains on a floor, pressed between two side walls (contact
 overlap 1e-3 d), under gravity, so every grain has two or three contacts and, at rest, no
@@ -275,7 +275,7 @@ def friction_case(ctx) -> dict:
     th = thresholds(rows)
     res = case_result(
         "Tangential friction stability: residual slip of a touching cluster after 0.1 s",
-        "Explicit viscous tangential term (SPEC section 1): stable for lambda dt < 2 with the lagged "
+        "Explicit viscous tangential term (docs/model.md sections 1.4 and 1.6): stable for lambda dt < 2 with the lagged "
         "velocity ('lagged' and the default 'predicted'), lambda dt < 1 with the predicted one "
         "('predicted_all'); lambda = lambda_max of the cluster's "
         "viscous operator M^-1 G (see ssf_taichi/verify/friction.py). The single-contact "
