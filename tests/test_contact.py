@@ -361,10 +361,10 @@ FRACS = (0.25, 0.5, 0.75)                     # sampling times, fractions of the
 
 
 @functools.lru_cache(maxsize=None)
-def floor_run(estimate):
+def floor_run(estimate, integrator="auto"):
     """2D, gravity on, mu_pw = 0.5: a fast grain (V_FAST, Coulomb branch: gamma v >> mu m g) and a
     slow one (V_SLOW, viscous branch) sliding on a floor, far apart. Returns numpy records."""
-    mat = WHEAT.with_(mu_pw=MU_SLIDE, velocity_estimate=estimate)
+    mat = WHEAT.with_(mu_pw=MU_SLIDE, velocity_estimate=estimate, tangential_integrator=integrator)
     assert mat.gamma_pw * V_SLOW < MU_SLIDE * M * GRAVITY < mat.gamma_pw * V_FAST
     sim = _grains_on_floor(2, mat, [[V_FAST], [V_SLOW]])
     out = dict(dt=sim.dt, diag0=sim.check())
@@ -403,13 +403,23 @@ def test_slow_grain_viscous_branch(estimate):
     res = floor_run(estimate)
     assert res["diag0"]["tangential_contacts"] == 2 and res["diag0"]["viscous_contacts"] == 1
     dt, g_pw = res["dt"], WHEAT.gamma_pw
-    # exponential integrator (default): the viscous coefficient over a step is gamma (1 - e^-x)/x
-    # with x = bed gamma dt / m (wall contact, no spin: bed factor 2, docs/model.md section 1)
-    x = 2.0 * g_pw * dt / M
-    g_eff = g_pw * (1 - math.exp(-x)) / x
-    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_eff * dt / M), rel=1e-9)
+    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_pw * dt / M), rel=1e-9)
     assert res["v1"][0] == pytest.approx(V_FAST - MU_SLIDE * GRAVITY * dt, rel=1e-9)
     assert abs(res["samples"][0][1][1, 0]) < 1e-3 * V_SLOW
+
+
+def test_slow_grain_viscous_branch_exponential():
+    """Exponential friction: over one step the slow grain's slip decays by the viscous
+    coefficient gamma_eff = gamma (1 - e^-x) / x, x = B gamma dt / m (wall contact, no spin:
+    bed factor B = 2; docs/model.md section 1.4), derived here from the formula, not the code;
+    the Coulomb branch (fast grain) is unchanged: it loses exactly mu g dt."""
+    res = floor_run("lagged", "exponential")
+    dt, g_pw = res["dt"], WHEAT.gamma_pw
+    x = 2.0 * g_pw * dt / M
+    g_eff = g_pw * (1 - math.exp(-x)) / x
+    assert g_eff < 0.9 * g_pw                                  # a real difference at this dt
+    assert res["v1"][1] == pytest.approx(V_SLOW * (1 - g_eff * dt / M), rel=1e-9)
+    assert res["v1"][0] == pytest.approx(V_FAST - MU_SLIDE * GRAVITY * dt, rel=1e-9)
 
 
 # ------------------------------------------------------------------ time-step guards
@@ -441,10 +451,14 @@ def test_simulation_refuses_unsafe_dt():
 def test_default_dt_respects_contact_and_tangential_limits():
     """Explicit friction: default dt <= t_n/100 and (lagged) lambda dt <= 1 for every contact
     kind, with lambda computed here from first principles: gamma (sum 1/m + sum R^2/I).
-    Exponential friction (default): no tangential limit, so dt = t_n/100 with and without spin."""
-    for rotation in (False, True):
-        lim = time_step_limits(WHEAT.with_(rotation=rotation))
-        assert lim["dt_default"] == pytest.approx(min(lim["t_n_pair"], lim["t_n_wall"]) / 100, rel=1e-12)
+    Exponential friction (the default with rotation): no tangential limit, so dt = t_n/100 with
+    and without spin; the accepted limit is t_n/10."""
+    for mat in (WHEAT, WHEAT.with_(rotation=True), WHEAT.with_(tangential_integrator="exponential")):
+        lim = time_step_limits(mat)
+        t_n = min(lim["t_n_pair"], lim["t_n_wall"])
+        assert lim["dt_default"] == pytest.approx(t_n / 100, rel=1e-12)
+    lim = time_step_limits(WHEAT.with_(rotation=True))
+    assert lim["dt_limit"] == pytest.approx(min(lim["t_n_pair"], lim["t_n_wall"]) / 10, rel=1e-12)
     for rotation in (False, True):
         mat = WHEAT.with_(rotation=rotation, tangential_integrator="explicit")
         lim = time_step_limits(mat)
