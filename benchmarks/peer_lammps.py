@@ -31,7 +31,7 @@ Model mapping (LAMMPS gamman/gammat are per unit effective mass, ours are in kg/
   neighbor skin 0.2 d, neigh_modify delay 0 every 1 check yes; `balance ... shift xyz` so that
   the MPI ranks split the bed, not the empty space above it.
 Differences that cannot be matched are printed (see MODEL_NOTES).
-Internal: the script calls itself with --worker SPEC.json for every ssf_taichi measurement.
+Internal: the script calls itself with --worker JOB.json for every ssf_taichi measurement.
 """
 from __future__ import annotations
 

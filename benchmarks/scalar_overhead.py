@@ -1,4 +1,4 @@
-"""Run-time overhead of the heat and water modules over the bare DEM (issue #3, item 8).
+"""Run-time overhead of the heat and water modules over the bare DEM.
 
 Usage:  python benchmarks/scalar_overhead.py [--arch cpu] [--seconds-2d 2] [--n3d 36000]
 
@@ -12,7 +12,7 @@ Cases:
           a module update) is measured and the overhead follows as
               (c_heat / dt_h + c_water / dt_w) / (c_step / dt).
           The same per-call estimate is printed for drum2d as a cross-check of the direct figure.
-Target (issue): below 20 %. Timings depend on the machine and its load: compare on one machine.
+Target: below 20 %. Timings depend on the machine and its load: compare on one machine.
 """
 from __future__ import annotations
 
