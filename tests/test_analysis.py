@@ -112,9 +112,12 @@ def test_entropy_bad_inputs():
 
 
 def test_cell_size_2d_thesis_example():
-    # D = 0.3 m, eps = 0.33, N = 1137: about a 10 x 10 grid over the drum (0.03 m cells)
+    # Thesis ch. 2: D = 0.3 m, eps = 0.33, N = 1137 with about 40 particles per cell, i.e. about
+    # 10 x 10 cells over the drum: 0.3 m / 10 = 0.03 m. Hand value: bed area 0.33 pi 0.15^2 =
+    # 0.023326 m^2, x 40 / 1137 = 8.2062e-4 m^2 per cell, edge sqrt(.) = 0.028647 m.
     edge = entropy_cell_size_2d(1137, 0.33 * math.pi * 0.15**2)
-    assert edge == pytest.approx(0.0287, abs=5e-4)
+    assert edge == pytest.approx(0.028647, rel=1e-4)
+    assert edge == pytest.approx(0.3 / 10, rel=0.05)
     e = entropy_cell_size_2d(4000, 0.5, target_per_cell=25)
     assert 4000 / (0.5 / e**2) == pytest.approx(25.0)
     with pytest.raises(ValueError):
@@ -202,8 +205,14 @@ def test_top_area_ratio_rejects_half_full(eps):
 
 
 def test_froude():
-    omega = 2 * math.pi * 0.5 / 60  # 0.5 rpm
-    assert froude(omega, 0.15) == pytest.approx(omega**2 * 0.15 / 9.81)
+    # hand value at 0.5 rpm, R = 0.15 m: omega = 0.0523599 rad/s, omega^2 R / g = 4.19199e-5
+    omega = 2 * math.pi * 0.5 / 60
+    assert froude(omega, 0.15) == pytest.approx(4.19199e-5, rel=1e-5)
+    # critical speed of a drum (centrifuging at the wall, Fr = 1): n_c = 42.3 / sqrt(D) rpm with
+    # D in m (the textbook mill formula, 60 sqrt(2 g) / (2 pi) = 42.30 for g = 9.81)
+    for D in (0.15, 0.3, 1.0):
+        n_c = 42.3 / math.sqrt(D)
+        assert froude(2 * math.pi * n_c / 60, D / 2) == pytest.approx(1.0, rel=2e-4)
     assert froude(-omega, 0.15, g=9.81) == froude(omega, 0.15)
     with pytest.raises(ValueError, match="radius_m"):
         froude(1.0, 0.0)
@@ -296,10 +305,46 @@ def test_rotations_to_mixed_monotone_and_scaling():
     assert axial_entropy(c) == pytest.approx(0.9, abs=1e-4)
 
 
+def _images_slice_means(N_rot, D, length, n_slices):
+    """Slice means of the axial profile by the method of images, independent of the Fourier
+    series in axial.py: zero-flux end plates at +-L/2 and the step C = 1 for yc > 0 extend to a
+    square wave of period 2L (C = 1 on [2mL, (2m+1)L)); free-space diffusion over N rotations
+    (sigma^2 = 2 D N) turns each edge into a normal CDF, whose integral is sigma G(u),
+    G(u) = u Phi(u) + phi(u)."""
+    from scipy.stats import norm
+    sigma = math.sqrt(2.0 * D * N_rot)
+    G = lambda u: u * norm.cdf(u) + norm.pdf(u)  # noqa: E731
+    edges = np.linspace(-length / 2, length / 2, n_slices + 1)
+    a, b = edges[:-1], edges[1:]
+    out = np.zeros(n_slices)
+    for m in range(-6, 7):
+        for c, sgn in ((2 * m * length, 1.0), ((2 * m + 1) * length, -1.0)):
+            out += sgn * sigma * (G((b - c) / sigma) - G((a - c) / sigma))
+    return out / (b - a)
+
+
 def test_rotations_to_mixed_d4e5_value():
-    # Thesis Table 3.I prints 122 for D_sim = 4e-5; this implementation gives about 91 (see report).
+    """D = 4e-5 m^2/rev, L = 0.2 m, 10 slices, S = 0.9: the rotation count from an independent
+    solution of the same diffusion problem (method of images, slice means in closed form, entropy
+    by hand) agrees to 1e-6; it is about 91. Thesis Table 3.I prints 122 for D_sim = 4e-5: the
+    thesis' slicing/threshold must differ from the 2 cm slices assumed here (open question,
+    not a value pinned to the code)."""
+    from scipy.optimize import brentq
+    def h(x):   # x ln x + (1 - x) ln(1 - x), with 0 ln 0 = 0
+        x = np.clip(np.asarray(x, float), 0.0, 1.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.nan_to_num(x * np.log(x)) + np.nan_to_num((1 - x) * np.log(1 - x))
+
+    def entropy_excess(N):
+        c = _images_slice_means(N, 4e-5, L, 10)
+        return np.mean(h(c)) / h(0.5) - 0.9
+
+    n_ref = brentq(entropy_excess, 1.0, 1000.0, xtol=1e-10)
+    c0 = _images_slice_means(1e-9, 4e-5, L, 10)
+    assert np.allclose(c0, [0] * 5 + [1] * 5, atol=1e-5)    # the initial step is reproduced
     n = rotations_to_mixed(4e-5, L)
-    assert 85.0 < n < 95.0
+    assert n == pytest.approx(n_ref, rel=1e-6)
+    assert 88.0 < n_ref < 94.0
     assert rotations_to_mixed(4e-5, L, n_slices=1) == 0.0
     with pytest.raises(ValueError, match="D must be > 0"):
         rotations_to_mixed(0.0, L)

@@ -7,7 +7,6 @@ import shutil
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -125,14 +124,19 @@ def test_colour_helpers_and_overlays():
     assert strip.shape[0] > 40 and strip.shape[1] == 80
 
 
-def test_render_speed_smoke():
-    """Loose speed check (the 30 ms / 300 ms targets are measured in benchmarks)."""
+def test_render_drum_sized_frame():
+    """A drum-sized frame (1200 grains, 640 px) renders with both colours; its speed (the 30 ms /
+    300 ms targets) is measured in benchmarks, not asserted here."""
     rng = np.random.default_rng(0)
     pos = rng.uniform(0.1, 0.9, (1200, 2))
-    t0 = time.perf_counter()
-    render(View(2, (0.0, 0.0), (1.0, 1.0), 640), pos, np.full(1200, 0.012),
-           tag_colors(rng.integers(0, 2, 1200)))
-    assert time.perf_counter() - t0 < 1.0
+    tags = rng.integers(0, 2, 1200)
+    img = render(View(2, (0.0, 0.0), (1.0, 1.0), 640), pos, np.full(1200, 0.012), tag_colors(tags))
+    assert img.shape == (640, 640, 3) and img.dtype == np.uint8
+    cols = {tuple(c) for c in tag_colors(np.array([0, 1]))}
+    drawn = img.reshape(-1, 3)
+    for c in cols:
+        ref = np.round(np.asarray(c) * 255)
+        assert np.any(np.all(np.abs(drawn.astype(float) - ref) <= 1, axis=1)), c
 
 
 # ---------------------------------------------------------------- movie
