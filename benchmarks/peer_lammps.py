@@ -3,7 +3,7 @@
     python benchmarks/peer_lammps.py                        # 36k bed, 2000 steps, 1 and 2 cores
     python benchmarks/peer_lammps.py --n 4000 --steps 300 --repeats 1      # quick check
     python benchmarks/peer_lammps.py --precision f32 --cores 2 --json peer.json --keep peer_run
-    python benchmarks/peer_lammps.py --kernel parallel      # our multi-threaded step kernel
+    python benchmarks/peer_lammps.py --kernel parallel      # force our multi-threaded step kernel
 
 What it measures:
 1. One settled dense bed of N wheat grains in the `box` scene (floor z = 0, side planes at
@@ -112,7 +112,7 @@ def worker(spec: dict) -> dict:
     # mode == "time": load the bed unchanged, warm up, time
     p = resolve_params(scene, {"init_file": spec["bed"], "settle": False, "width": spec["width"]})
     model = scene.build(p, Context(log=lambda s: None)).model
-    sim = Simulation(model, fused={"auto": None, "fused": True, "parallel": False}[spec["kernel"]])
+    sim = Simulation(model, kernel=None if spec["kernel"] == "auto" else spec["kernel"])
     assert abs(sim.dt - spec["dt"]) < 1e-15 * spec["dt"], (sim.dt, spec["dt"])
     sim.warmup()
     sim.advance(WARM_STEPS - sim.step_count)
@@ -123,7 +123,7 @@ def worker(spec: dict) -> dict:
     sec = time.perf_counter() - t0
     st = sim.state()
     np.save(spec["final"], st["x"])
-    return dict(seconds=sec, steps=spec["steps"], fused=bool(sim.fused),
+    return dict(seconds=sec, steps=spec["steps"], kernel=sim.kernel,
                 zmean=float(st["x"][:, 2].mean()),
                 ke=float(0.5 * (model.mass[:, None] * st["v"] ** 2).sum()))
 
@@ -234,8 +234,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
     ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--kernel", default="auto", choices=("auto", "fused", "parallel"),
-                    help="our step kernel (auto: the engine's choice; fused is serial on the CPU)")
+    ap.add_argument("--kernel", default="auto", choices=("auto", "serial", "parallel"),
+                    help="our step kernel (auto: the engine's choice for the size and cores)")
     ap.add_argument("--lmp", help="LAMMPS binary (default: lmp, lmp_serial or lmp_mpi on PATH)")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     ap.add_argument("--keep", help="keep inputs and logs in this folder (default: a temp dir)")
@@ -289,7 +289,7 @@ def main(argv=None):
                                   steps=a.steps, precision=a.precision, cores=cores, kernel=a.kernel,
                                   final=str(work / "ours_final.npy")), work)
             rows.append(dict(code="ssf_taichi", cores=cores, repeat=r, seconds=res["seconds"],
-                             particle_steps_per_s=n * a.steps / res["seconds"], fused=res["fused"]))
+                             particle_steps_per_s=n * a.steps / res["seconds"], kernel=res["kernel"]))
             if r == 0:
                 sanity[("ssf_taichi", cores)] = dict(zmean=res["zmean"], ke=res["ke"], atoms=n,
                                                      x=np.load(work / "ours_final.npy"))
@@ -304,7 +304,7 @@ def main(argv=None):
             best[(code, cores)] = max(r["particle_steps_per_s"] for r in rs)
             ratio = (f"{best[(code, cores)] / best[('LAMMPS', cores)]:.3g}"
                      if code == "ssf_taichi" and ("LAMMPS", cores) in best else "")
-            kernel = f"  ({'fused' if rs[0]['fused'] else 'parallel'} kernel)" if code == "ssf_taichi" else ""
+            kernel = f"  ({rs[0]['kernel']} kernel)" if code == "ssf_taichi" else ""
             print(f"{code:<11} {cores:>5} {best[(code, cores)]:>15.4g} {ratio:>12}   "
                   + " ".join(f"{r['particle_steps_per_s']:.4g}" for r in rs) + kernel)
     print("\nsanity after the same steps (mean height m, kinetic energy J, grain positions):")

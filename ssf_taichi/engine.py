@@ -42,6 +42,9 @@ from .schedule import EverySeconds, EverySteps, Schedule
 from .state import State
 
 KERNELS = ("serial", "parallel")
+#: on a multi-core CPU the parallel kernel is the default from this many grains (below it one
+#: serial launch for many steps beats a parallel launch per step; benchmarks/dem_throughput.py)
+PARALLEL_ABOVE = 20000
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
@@ -91,7 +94,9 @@ class Simulation:
         if kernel is None and fused is not None:  # older keyword
             kernel = "serial" if fused else "parallel"
         if kernel is None:
-            kernel = "serial" if arch == "cpu" else "parallel"
+            threads = runtime.current().get("threads") or 1
+            kernel = ("parallel" if arch != "cpu" or (threads > 1 and self.n >= PARALLEL_ABOVE)
+                      else "serial")
         if kernel not in KERNELS:
             raise SSFInputError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
         self.kernel = kernel
@@ -424,10 +429,12 @@ class Simulation:
         self._set_step_coefficients()
         return self.integrator.warmup()
 
-    def compute_forces(self) -> dict:
+    def compute_forces(self, rebuild: bool = True) -> dict:
         """Forces f (N, dim) in N and torques tq (N, spin) in N m on the grains at the current
-        positions, velocities and spins, without advancing (gravity included)."""
-        self.nl.invalidate()
+        positions, velocities and spins, without advancing (gravity included). rebuild=False
+        uses the neighbour list as it is (rebuilt only if a particle moved past skin / 2)."""
+        if rebuild:
+            self.nl.invalidate()
         self._set_step_coefficients()
         self._forces_kernel(self.t, self.dt)
         out = dict(f=self.s.f.to_numpy()[:self.n])

@@ -54,7 +54,8 @@ def init(arch: str = "cpu", precision: str = DEFAULT_PRECISION, seed: int = 0,
     ti.init(**kwargs)
     if concrete != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise SSFInputError(f"arch {concrete!r} is not available on this machine; use --arch cpu")
-    _state.update(arch=concrete, precision=precision)
+    _state.update(arch=concrete, precision=precision,
+                  threads=int(cpu_threads) if (concrete == "cpu" and cpu_threads) else (os.cpu_count() or 1))
     return concrete
 
 

@@ -56,3 +56,36 @@ class PhysicsModule:
     def force_terms(self) -> list:
         """Force terms (forces.ForceTerm) this module adds to the DEM step (none by default)."""
         return []
+
+
+class SteppedModule(PhysicsModule):
+    """A module that integrates on its own fixed step `step_s` (s) over the current contact set:
+    `update` runs every own step due by the time it is called (the schedule calls it every
+    `interval_s`, up to half a DEM step early), and a subclass implements `own_step(sim, t0, dt)`
+    (one step from t0) and sets `t_int` (time integrated up to) in `initialize`."""
+    t_int = 0.0
+    steps = 0
+
+    @property
+    def step_s(self) -> float:
+        raise NotImplementedError
+
+    @property
+    def interval_s(self) -> float:
+        return self.step_s
+
+    def own_step(self, sim, t0: float, dt: float) -> None:
+        raise NotImplementedError
+
+    def update(self, sim, t: float, dt_module: float) -> None:
+        import math
+        dt = self.step_s
+        n = int(math.floor((t - self.t_int + 0.5 * sim.dt) / dt + 1e-9))
+        if n <= 0 or sim.n == 0:
+            return
+        self.cs.build()  # the shared contact set: built once per step and positions
+        for _ in range(n):
+            t0 = self.t_int
+            self.own_step(sim, t0, dt)
+            self.t_int = t0 + dt
+            self.steps += 1

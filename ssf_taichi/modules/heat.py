@@ -28,7 +28,7 @@ import numpy as np
 import taichi as ti
 
 from ..errors import SSFInputError, SimulationError
-from .base import PhysicsModule
+from .base import SteppedModule
 from .history import ZERO_C_K
 from .sampling import point_means
 
@@ -107,17 +107,13 @@ class HeatParams:
 
 
 @ti.data_oriented
-class HeatModule(PhysicsModule):
+class HeatModule(SteppedModule):
     name = "heat"
 
     def __init__(self, params: HeatParams | None = None, T0_K=None):
         self.p = params or HeatParams()
         self.T0_K = None if T0_K is None else np.asarray(T0_K, float)
         self.T = None  # nothing is allocated before build()
-
-    @property
-    def interval_s(self) -> float:
-        return self.p.dt_h_s
 
     # -- build --------------------------------------------------------------------------
     def build(self, sim) -> None:
@@ -176,7 +172,6 @@ class HeatModule(PhysicsModule):
         self.steps = 0
         self.max_rate_seen = 0.0
         self._src_host = None
-        self._cs_key = None
 
     def set_temperatures(self, T_K):
         T = np.zeros(max(self.n, 1))
@@ -222,9 +217,6 @@ class HeatModule(PhysicsModule):
                 self.T[i] += self.dT[i] + self.src[i] * dt
 
     # -- host ---------------------------------------------------------------------------
-    def _contacts(self, sim):
-        self.cs.build()  # shared: built once per step and positions
-
     def _sources(self, t0: float, t1: float) -> float:
         rates = np.zeros(max(self.n, 1))
         for s in self.p.sources:
@@ -234,31 +226,24 @@ class HeatModule(PhysicsModule):
             self._src_host = rates
         return float(rates.sum())
 
-    def update(self, sim, t: float, dt_module: float) -> None:
-        dt = self.p.dt_h_s
-        # steps due by t; the engine calls a due update up to half a DEM step early
-        n = int(math.floor((t - self.t_int + 0.5 * sim.dt) / dt + 1e-9))
-        if n <= 0 or self.n == 0:
-            return
-        self._contacts(sim)
-        npairs, nwalls = self.cs.n_pairs[None], self.cs.n_walls[None]
-        for _ in range(n):
-            t0 = self.t_int
-            Tw = self.p.wall(t0) if self.p.wall is not None else 0.0
-            src_total = self._sources(t0, t0 + dt)
-            self._step(dt, npairs, nwalls, Tw)
-            rate, wall_step = self.stats.to_numpy()
-            if rate >= 1.0:
-                i = int(np.argmax(self.asum.to_numpy()[:self.n]))
-                raise SimulationError(
-                    f"heat step dt_h = {dt:g} s is unstable here: dt_h * sum(alpha) = {rate:.3g} >= 1 "
-                    f"(particle {i}, {self.asum[i]:.4g} 1/s summed over its contacts); allowed: "
-                    f"dt_h < {dt / rate:.4g} s", sim.step_count, t0, i)
-            self.max_rate_seen = max(self.max_rate_seen, rate)
-            self.wall_in += float(wall_step)
-            self.source_in += src_total * dt
-            self.t_int = t0 + dt
-            self.steps += 1
+    @property
+    def step_s(self) -> float:
+        return self.p.dt_h_s
+
+    def own_step(self, sim, t0: float, dt: float) -> None:
+        Tw = self.p.wall(t0) if self.p.wall is not None else 0.0
+        src_total = self._sources(t0, t0 + dt)
+        self._step(dt, self.cs.n_pairs[None], self.cs.n_walls[None], Tw)
+        rate, wall_step = self.stats.to_numpy()
+        if rate >= 1.0:
+            i = int(np.argmax(self.asum.to_numpy()[:self.n]))
+            raise SimulationError(
+                f"heat step dt_h = {dt:g} s is unstable here: dt_h * sum(alpha) = {rate:.3g} >= 1 "
+                f"(particle {i}, {self.asum[i]:.4g} 1/s summed over its contacts); allowed: "
+                f"dt_h < {dt / rate:.4g} s", sim.step_count, t0, i)
+        self.max_rate_seen = max(self.max_rate_seen, rate)
+        self.wall_in += float(wall_step)
+        self.source_in += src_total * dt
 
     # -- outputs ------------------------------------------------------------------------
     def metrics(self, sim) -> dict:

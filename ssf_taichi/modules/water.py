@@ -28,7 +28,7 @@ import numpy as np
 import taichi as ti
 
 from ..errors import SSFInputError
-from .base import PhysicsModule
+from .base import SteppedModule
 from .sampling import depth_profile
 from .spray import SprayParams, deposit
 
@@ -91,7 +91,7 @@ class WaterParams:
 
 
 @ti.data_oriented
-class WaterModule(PhysicsModule):
+class WaterModule(SteppedModule):
     name = "water"
 
     def __init__(self, params: WaterParams | None = None):
@@ -99,7 +99,7 @@ class WaterModule(PhysicsModule):
         self.v_abs = None  # nothing is allocated before build()
 
     @property
-    def interval_s(self) -> float:
+    def step_s(self) -> float:
         return self.p.step_s
 
     def build(self, sim) -> None:
@@ -137,7 +137,6 @@ class WaterModule(PhysicsModule):
         self.deposited = 0.0   # m^3 that landed on grains
         self.steps = 0
         self.snapshots = {}
-        self._cs_key = None
         self._dep_zero = True
 
     def set_state(self, v_abs, v_free):
@@ -237,9 +236,6 @@ class WaterModule(PhysicsModule):
             self.v_free[i] += self.dfree[i]
 
     # -- host ---------------------------------------------------------------------------
-    def _contacts(self, sim):
-        self.cs.build()  # shared: built once per step and positions
-
     def wall_grains(self) -> np.ndarray:
         wi, wk = self.cs.wall_contacts()
         return np.unique(wi[np.isin(wk, self._spray_kinds)])
@@ -261,22 +257,13 @@ class WaterModule(PhysicsModule):
             self._dep_zero = True
         self.sprayed += vol
 
-    def update(self, sim, t: float, dt_module: float) -> None:
-        dt = self.p.step_s
-        # steps due by t; the engine calls a due update up to half a DEM step early
-        n = int(math.floor((t - self.t_int + 0.5 * sim.dt) / dt + 1e-9))
-        if n <= 0 or self.n == 0:
-            return
-        self._contacts(sim)
-        for _ in range(n):
-            t0 = self.t_int
-            self._spray(sim, t0, t0 + dt)
-            self._step(dt, self.cs.n_pairs[None], self.cs.n_walls[None])
-            self.t_int = t0 + dt
-            self.steps += 1
-            for tp in self.p.profile_times_s:
-                if tp not in self.snapshots and self.t_int >= tp - 1e-9:
-                    self.snapshots[tp] = self.profile(sim)
+    def own_step(self, sim, t0: float, dt: float) -> None:
+        self._spray(sim, t0, t0 + dt)
+        self._step(dt, self.cs.n_pairs[None], self.cs.n_walls[None])
+        for tp in self.p.profile_times_s:
+            if tp not in self.snapshots and t0 + dt >= tp - 1e-9:
+                self.t_int = t0 + dt  # the profile is taken at the end of this step
+                self.snapshots[tp] = self.profile(sim)
 
     # -- outputs ------------------------------------------------------------------------
     def profile(self, sim) -> dict | None:

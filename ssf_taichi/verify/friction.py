@@ -370,3 +370,71 @@ def friction_case(ctx) -> dict:
         "SAFETY_TANGENTIAL suggests.",
     ]
     return res
+
+
+def roll_run(integ: str, dt: float, v0: float = 0.1, mu: float = 0.5) -> dict:
+    """A 3D grain set sliding without spin on a floor (rotation on): Coulomb friction mu m g
+    brakes the slip until it rolls; rigid-body theory: rolling from t* = 2 v0 / (7 mu g) at
+    v = 5/7 v0 (solid sphere). Returns the final speed and the time the slip fell below 1 %."""
+    import taichi as ti
+    from ..engine import Simulation
+    from ..model import GRAVITY
+    mat = WHEAT.with_(rotation=True, mu_pw=mu, tangential_integrator=integ)
+    deq = mat.mass * GRAVITY / mat.k_n
+    b = ModelBuilder(3, mat)
+    b.add_grains([[0.0, 0.0, mat.radius - deq]], v=[[v0, 0.0, 0.0]])
+    b.add_wall(Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor"))
+    sim = Simulation(b.finalize((-0.01, -0.01, -0.01), (0.2, 0.01, 0.01)), dt=dt, unsafe=True)
+    t_star = 2 * v0 / (7 * mu * GRAVITY)
+    n = max(1, int(round(0.05 * t_star / dt)))
+    t_roll, slips = None, []
+    sim.warmup()
+    t0 = time.perf_counter()
+    while sim.t < 3 * t_star:
+        sim.advance(n, check=False)
+        st = sim.state()
+        slip = abs(st["v"][0, 0] - st["w"][0, 1] * mat.radius)  # v_x - w_y r: contact-point slip
+        slips.append(slip)
+        if t_roll is None and slip < 0.01 * v0:
+            t_roll = sim.t
+    ti.sync()
+    wall = time.perf_counter() - t0
+    v_end = float(sim.state()["v"][0, 0])
+    return dict(integrator=integ, dt_s=dt, v_end=v_end, v_end_theory=5 / 7 * v0,
+                v_end_rel_error=v_end / (5 / 7 * v0) - 1, t_roll_s=t_roll, t_roll_theory_s=t_star,
+                slip_end=slips[-1], slip_max_late=float(max(slips[len(slips) // 2:])), wall_s=wall)
+
+
+@register("rolling", "Sliding-to-rolling transition of a grain on a floor, per friction integrator",
+          order=21)
+def rolling_case(ctx) -> dict:
+    """Rigid-body reference: rolling from t* = 2 v0 / (7 mu g) at 5/7 v0; Coulomb branch
+    while sliding, viscous (stick) branch once rolling. Explicit friction at its accepted dt
+    with rotation, and beyond it; exponential at the explicit dt, the default dt and 2x it."""
+    ctx.init("f64")
+    lim_x = time_step_limits(WHEAT.with_(rotation=True, tangential_integrator="explicit"))
+    lim_e = time_step_limits(WHEAT.with_(rotation=True, tangential_integrator="exponential"))
+    cases = [("explicit", lim_x["dt_default"]), ("explicit", lim_e["dt_default"]),
+             ("exponential", lim_x["dt_default"]), ("exponential", lim_e["dt_default"])]
+    if ctx.level == "full":
+        cases.append(("exponential", 2 * lim_e["dt_default"]))
+    rows = [roll_run(i, dt) for i, dt in cases]
+    res = case_result("Sliding to rolling (3D grain on a floor, rotation on, v0 0.1 m/s, mu 0.5)",
+                      "rigid-body theory: rolling from t* = 2 v0/(7 mu g) at 5/7 v0",
+                      "friction integrator and dt")
+    res["tables"].append(dict(
+        title="final speed and rolling onset against theory",
+        columns=["friction", "dt (s)", "v end / (5/7 v0) - 1", "t roll (s)", "t* (s)",
+                 "late max slip (m/s)", "wall (s)"],
+        rows=[[r["integrator"], fmt(r["dt_s"]), fmt(r["v_end_rel_error"]), fmt(r["t_roll_s"]),
+               fmt(r["t_roll_theory_s"]), fmt(r["slip_max_late"]), fmt(r["wall_s"])] for r in rows]))
+    e_def = [r for r in rows if r["integrator"] == "exponential" and r["dt_s"] == lim_e["dt_default"]][0]
+    res["headline_text"] = [dict(
+        text=f"rolling (exponential friction at the default dt {fmt(e_def['dt_s'], 3)} s): final speed "
+             f"{fmt(100 * e_def['v_end_rel_error'], 2)} % from 5/7 v0, rolling onset "
+             f"{fmt(e_def['t_roll_s'], 3)} s vs {fmt(e_def['t_roll_theory_s'], 3)} s, late slip "
+             f"{fmt(e_def['slip_max_late'], 2)} m/s", key=None, value=None)]
+    res["headline"] = dict(v_end_rel_error_default=e_def["v_end_rel_error"],
+                           late_slip_default=e_def["slip_max_late"])
+    res["data"] = dict(rows=rows)
+    return res

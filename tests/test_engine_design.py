@@ -1,0 +1,197 @@
+"""The engine's structure: Model/State split, Verlet list, kernels, force terms, triggers, motions.
+
+Each test asserts a property that a wrong implementation would break:
+- both kernels are deterministic (two runs bitwise equal) and agree with each other to round-off;
+- the Verlet list never misses a contact between rebuilds (forces with the list as it is equal
+  forces after a forced rebuild, on a bed that moved for many steps);
+- radii changed at run time take effect and are refused past the grid cell;
+- a module adds a force term without touching the engine (constant external force: x = F t^2/2m);
+- triggers fire at the steps and times they promise; motions move geometry as prescribed;
+- the Model is frozen and its arrays read-only.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ssf_taichi.errors import SSFInputError
+from ssf_taichi.material import WHEAT
+from ssf_taichi.model import ModelBuilder
+from ssf_taichi.walls import Plane
+
+pytestmark = pytest.mark.usefixtures("ti_cpu")
+D = WHEAT.d_p
+
+
+def _bed(n_side=6, rotation=True, seed=3):
+    """A small 3D heap on a floor with random velocities and spins (lagged estimate)."""
+    rng = np.random.default_rng(seed)
+    mat = WHEAT.with_(rotation=rotation)
+    g = np.arange(n_side) * 1.02 * D
+    x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + [0, 0, 0.6 * D]
+    x += rng.uniform(-0.005, 0.005, x.shape) * D
+    b = ModelBuilder(3, mat)
+    b.add_grains(x, v=rng.normal(0, 0.05, x.shape), w=rng.normal(0, 20, x.shape))
+    b.add_wall(Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor"))
+    return b.finalize((-3 * D, -3 * D, -D), ((n_side + 3) * D,) * 2 + ((n_side + 4) * D,))
+
+
+@pytest.fixture(scope="module")
+def bed():
+    return _bed()
+
+
+def _run(model, kernel, steps=600):
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(model, kernel=kernel)
+    sim.advance(steps)
+    return sim.state(), sim
+
+
+@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+def test_kernels_are_deterministic(bed, kernel):
+    a, sim = _run(bed, kernel)
+    b, _ = _run(bed, kernel)
+    assert sim.nl.builds[None] > 1                       # the list was rebuilt during the run
+    for k in ("x", "v", "w"):
+        np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_serial_and_parallel_kernels_agree(bed):
+    a, _ = _run(bed, "serial", 200)
+    b, _ = _run(bed, "parallel", 200)
+    scale = np.abs(a["v"]).max()
+    assert np.abs(a["v"] - b["v"]).max() < 1e-9 * scale
+    assert np.abs(a["x"] - b["x"]).max() < 1e-12
+
+
+@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+def test_verlet_list_misses_no_contact_between_rebuilds(bed, kernel):
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(bed, kernel=kernel)
+    checked = 0
+    for _ in range(12):
+        sim.advance(37, check=False)
+        stale = sim.compute_forces(rebuild=False)        # the list as the run left it
+        fresh = sim.compute_forces(rebuild=True)         # rebuilt from the grid now
+        scale = np.abs(fresh["f"]).max()
+        np.testing.assert_allclose(stale["f"], fresh["f"], rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(stale["tq"], fresh["tq"], rtol=0, atol=1e-12 * np.abs(fresh["tq"]).max())
+        checked += 1
+    assert checked == 12 and sim.nl.builds[None] > 3
+
+
+def test_radius_change_at_run_time(bed):
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(bed)
+    sim.advance(1500)                                    # a heap with contacts
+    f0 = sim.compute_forces()["f"]
+    assert not np.allclose(f0[:, :2], 0.0)
+    r = sim.state()["radius"] * 0.9                       # shrinking grains: fewer contacts
+    sim.set_radius(r)
+    assert np.allclose(sim.state()["radius"], r)
+    f1 = sim.compute_forces()["f"]
+    assert not np.allclose(f0, f1)
+    with pytest.raises(SSFInputError, match="radius"):
+        sim.set_radius(r * 1.5)                          # a diameter + skin above the cell
+    with pytest.raises(SSFInputError, match="radius"):
+        sim.set_radius(np.full_like(r, np.nan))
+
+
+def test_module_adds_a_force_term_without_touching_the_engine():
+    """A module returning an ExternalForce term: a free grain (no gravity) under a constant
+    force F accelerates as x = F t^2 / (2 m) (leap-frog is exact for constant force at the
+    sampled positions up to the half-step offset, x_n = F dt^2 n^2 / 2m + v0)."""
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.forces import ExternalForce
+    from ssf_taichi.modules.base import PhysicsModule
+
+    class Push(PhysicsModule):
+        name = "push"
+
+        def __init__(self):
+            self.term = ExternalForce()
+
+        def force_terms(self):
+            return [self.term]
+
+        def build(self, sim):
+            self.term.set(np.array([[1e-4, 0.0]]))
+
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    b.add_grains([[0.0, 0.0]])
+    mod = Push()
+    b.add_module(mod)
+    sim = Simulation(b.finalize((-0.05, -0.05), (0.1, 0.05)))
+    n = 1000
+    sim.advance(n)
+    x = sim.state()["x"][0, 0]
+    expect = 1e-4 / WHEAT.mass * sim.dt ** 2 * n * (n + 1) / 2   # sum of kicks, kick-drift
+    assert x == pytest.approx(expect, rel=1e-12)
+    assert x > 0
+
+
+def test_triggers_fire_when_promised():
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.schedule import AtTimes, EverySeconds, EverySteps
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    b.add_grains([[0.0, 0.0]])
+    sim = Simulation(b.finalize((-0.05, -0.05), (0.05, 0.05)))
+    seen = {"steps": [], "secs": [], "at": []}
+    sim.schedule.add(EverySteps(7), lambda s: seen["steps"].append(s.step_count))
+    sim.schedule.add(EverySeconds(100 * sim.dt), lambda s: seen["secs"].append(s.step_count))
+    sim.schedule.add(AtTimes([33.4 * sim.dt, 250 * sim.dt]), lambda s: seen["at"].append(s.step_count))
+    sim.advance(300)
+    assert seen["steps"] == list(range(7, 301, 7))
+    assert seen["secs"] == [100, 200, 300]
+    assert seen["at"] == [34, 250]
+
+
+def test_translation_motion_moves_geometry_as_prescribed():
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.motions import Rotation, Translation
+    u = (0.01, 0.0)
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    b.add_grains([[0.0, 0.03]])
+    k = b.add_motion(Translation(u))
+    b.add_geometry([[0.0, 0.0], [D, 0.0]], motion=k)
+    k2 = b.add_motion(Rotation((0.0, 0.0), omega=2.0))
+    b.add_geometry([[2 * D, 0.0]], motion=k2)
+    sim = Simulation(b.finalize((-0.05, -0.05), (0.05, 0.05)))
+    sim.advance(500)
+    sim.refresh()
+    g = sim.state()["geom_x"]
+    t = sim.t
+    np.testing.assert_allclose(g[:2], np.array([[0.0, 0.0], [D, 0.0]]) + np.array(u) * t, atol=1e-15)
+    np.testing.assert_allclose(g[2], [2 * D * np.cos(2.0 * t), 2 * D * np.sin(2.0 * t)], atol=1e-15)
+
+
+def test_model_is_frozen(bed):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        bed.dim = 2
+    with pytest.raises(ValueError):
+        bed.x[0, 0] = 1.0
+    other = dataclasses.replace(bed, material=bed.material.with_(mu_pp=0.3))
+    assert other.material.mu_pp == 0.3 and bed.material.mu_pp == WHEAT.mu_pp
+
+
+def test_user_dt_above_a_module_limit_is_refused():
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.modules.base import PhysicsModule
+
+    class Stiff(PhysicsModule):
+        name = "stiff"
+
+        def build(self, sim):
+            pass
+
+        def dt_limit(self, material):
+            return 1e-6
+
+    b = ModelBuilder(2, WHEAT)
+    b.add_grains([[0.0, 0.0]])
+    b.add_module(Stiff())
+    model = b.finalize((-0.05, -0.05), (0.05, 0.05))
+    with pytest.raises(SSFInputError, match="physics module"):
+        Simulation(model, dt=1e-5)
+    assert Simulation(model).dt <= 0.5e-6
