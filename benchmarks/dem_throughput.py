@@ -96,42 +96,50 @@ def bench_drum3d(steps: int, kernel=None) -> dict:
 
 
 @ti.kernel
-def _k_build(sim: ti.template()):
-    sim.nl.rebuild[None] = 1
-    sim.nl.build(not sim.serial)
+def _k_build(sim: ti.template(), n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim.nl.rebuild[None] = 1
+        sim.nl.build(False)
 
 
 @ti.kernel
-def _k_forces(sim: ti.template(), t: ti.f64, dt: ti.f64):
-    sim._forces(t, dt)
+def _k_forces(sim: ti.template(), t: ti.f64, dt: ti.f64, n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim._forces(t, dt)
 
 
 @ti.kernel
-def _k_integrate(sim: ti.template(), dt: ti.f64):
-    sim.integrator.update(dt)
+def _k_integrate(sim: ti.template(), n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim.integrator.update(0.0)  # dt = 0: the same work, nothing moves
 
 
 def breakdown(steps: int = 2000) -> dict:
-    """us per step of each part of the drum2d step (each part timed as its own kernel launch,
-    so the sum exceeds the fused step by the launch overheads)."""
+    """us per step of each part of the drum2d step with the serial kernel, each part repeated
+    `reps` times inside one serial launch (no launch overhead), and the rebuild frequency."""
     sim = _drum2d("serial")
     out = {}
     total = time_steps(sim, steps)
-    reps = 200
-    for name, fn in (("list+grid rebuild (every step)", lambda: _k_build(sim)),
-                     ("force terms", lambda: _k_forces(sim, sim.t, sim.dt)),
-                     ("integration", lambda: _k_integrate(sim, 0.0))):
-        fn()
+    reps = 500
+    parts = (("list + grid rebuild (when due)", lambda n: _k_build(sim, n)),
+             ("force terms (pairs, walls, geometry)", lambda n: _k_forces(sim, sim.t, sim.dt, n)),
+             ("integration", lambda n: _k_integrate(sim, n)))
+    for name, fn in parts:
+        fn(1)
         ti.sync()
         t0 = time.perf_counter()
-        for _ in range(reps):
-            fn()
+        fn(reps)
         ti.sync()
         out[name] = 1e6 * (time.perf_counter() - t0) / reps
     b0, s0 = sim.nl.builds[None], sim.step_count
     sim.advance(steps)
-    out["rebuilds per 1000 steps"] = 1000 * (sim.nl.builds[None] - b0) / (sim.step_count - s0)
-    out["full step (fused, amortised rebuilds)"] = 1e6 * total
+    per = (sim.nl.builds[None] - b0) / (sim.step_count - s0)
+    out["rebuilds per 1000 steps"] = 1000 * per
+    out["rebuild amortised per step"] = out["list + grid rebuild (when due)"] * per
+    out["full step (serial kernel, guards included)"] = 1e6 * total
     return out
 
 
@@ -174,9 +182,9 @@ def main(argv=None):
               + (f"   {r['minutes_per_rotation']:.1f} min/rotation (dt {r['dt_s']:.3g} s, "
                  f"{r['geometry']} geometry particles)" if "minutes_per_rotation" in r else ""))
     if "breakdown_us" in extra:
-        print("drum2d per-step breakdown (us):")
+        print("drum2d per-step breakdown (us; rebuilds per 1000 steps as a count):")
         for k, v in extra["breakdown_us"].items():
-            print(f"  {k:<40} {v:8.2f}")
+            print(f"  {k:<44} {v:8.2f}")
     print("targets: drum2d >= 2e4 steps/s; ns/grain-step flat within 20 % from 1e4 to 1e6; "
           "drum3d <= 20 min/rotation")
     if a.json:

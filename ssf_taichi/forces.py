@@ -80,6 +80,28 @@ class _ContactTerm(ForceTerm):
         return w
 
     @ti.func
+    def scan(self, i, t, dt):
+        """(force, torque, deepest overlap, slipping contacts, viscous contacts) of grain i from
+        this term; terms that visit each contact from one grain only implement it."""
+        raise NotImplementedError
+
+    @ti.func
+    def apply(self, t, dt):
+        s = self.s
+        for i in range(s.n):
+            fi, tqi, ov, _nt, _nv = self.scan(i, t, dt)
+            s.f[i] += fi
+            if ti.static(s.rotation):
+                s.tq[i] += tqi
+            if ti.static(self.track_overlap):
+                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    @ti.func
+    def stats(self, i, t, dt):
+        _f, _tq, ov, nt, nv = self.scan(i, t, dt)
+        return ov, nt, nv
+
+    @ti.func
     def law(self, delta, n, vrel_n, vrel_t, mu, g, normal_only: ti.template()):
         """(contact force on i, tangential part, 1 if viscous branch, 1 if slipping);
         g: the viscous coefficient for this step (kg/s)."""
@@ -251,37 +273,23 @@ class GeometryContacts(_ContactTerm):
         return self.with_body(i, j, dt, 1, self.normal_only)
 
     @ti.func
-    def apply(self, t, dt):
+    def scan(self, i, t, dt):
+        nl = self.nl
         s = self.s
-        nl = self.nl
-        for i in range(s.n):
-            fi = ti.zero(s.f[i])
-            tqi = ti.Vector.zero(s.real, s.spin_n)
-            ov = 0.0
-            for k in range(nl.n_gnbr[i]):
-                _hit, fc, tn, ovk, _v, _h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)
-                fi += fc
-                if ti.static(s.rotation):
-                    tqi -= s.radius[i] * tn
-                ov = ti.max(ov, ovk)
-            s.f[i] += fi
-            if ti.static(s.rotation):
-                s.tq[i] += tqi
-            if ti.static(self.track_overlap):
-                s.ov_track[i] = ti.max(s.ov_track[i], ov)
-
-    @ti.func
-    def stats(self, i, t, dt):
-        nl = self.nl
+        fi = ti.zero(s.f[i])
+        tqi = ti.Vector.zero(s.real, s.spin_n)
         ov = 0.0
         nt = 0
         nv = 0
         for k in range(nl.n_gnbr[i]):
-            _hit, _f, _tn, ovk, v, h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)
+            _hit, fc, tn, ovk, v, h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)
+            fi += fc
+            if ti.static(s.rotation):
+                tqi -= s.radius[i] * tn
             ov = ti.max(ov, ovk)
             nt += h
             nv += v
-        return ov, nt, nv
+        return fi, tqi, ov, nt, nv
 
 
 @ti.data_oriented
@@ -318,35 +326,22 @@ class WallContacts(_ContactTerm):
         return fc, tn, ov, visc, has_t
 
     @ti.func
-    def apply(self, t, dt):
+    def scan(self, i, t, dt):
         s = self.s
-        for i in range(s.n):
-            fi = ti.zero(s.f[i])
-            tqi = ti.Vector.zero(s.real, s.spin_n)
-            ov = 0.0
-            for w in ti.static(self.walls):
-                fc, tn, ovk, _v, _h = self.wall(i, w, t, dt)
-                fi += fc
-                if ti.static(s.rotation):
-                    tqi -= s.radius[i] * tn
-                ov = ti.max(ov, ovk)
-            s.f[i] += fi
-            if ti.static(s.rotation):
-                s.tq[i] += tqi
-            if ti.static(self.track_overlap):
-                s.ov_track[i] = ti.max(s.ov_track[i], ov)
-
-    @ti.func
-    def stats(self, i, t, dt):
+        fi = ti.zero(s.f[i])
+        tqi = ti.Vector.zero(s.real, s.spin_n)
         ov = 0.0
         nt = 0
         nv = 0
         for w in ti.static(self.walls):
-            _f, _tn, ovk, v, h = self.wall(i, w, t, dt)
+            fc, tn, ovk, v, h = self.wall(i, w, t, dt)
+            fi += fc
+            if ti.static(s.rotation):
+                tqi -= s.radius[i] * tn
             ov = ti.max(ov, ovk)
             nt += h
             nv += v
-        return ov, nt, nv
+        return fi, tqi, ov, nt, nv
 
 
 @ti.data_oriented
