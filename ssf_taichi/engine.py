@@ -142,6 +142,8 @@ class Simulation:
             if hasattr(term, "track_overlap"):
                 term.track_overlap = self.track_overlap
             term.bind(self)
+        # motion poses at t and t + dt (at most 2 components: cos/sin of a rotation)
+        self.poses = ti.Vector.field(2, ti.f64, (max(len(model.motions), 1), 2))
         # diagnostics
         self.nan_idx = ti.field(ti.i32, ())
         self.ke = ti.field(ti.f64, ())
@@ -210,7 +212,12 @@ class Simulation:
     # -- device functions -----------------------------------------------------------------
     @ti.func
     def _move_geometry(self, t, dt):
+        """Geometry particles to their positions at t, velocity over the step; each motion's
+        pose (a rotation's cos/sin) is computed once per step, not per particle."""
         s = self.s
+        for q in ti.static(range(len(self.model.motions))):
+            self.poses[q, 0] = self.model.motions[q].pose(t)
+            self.poses[q, 1] = self.model.motions[q].pose(t + dt)
         for g in range(self.ng):
             ref = s.geom_ref[g]
             k = s.geom_motion[g]
@@ -218,8 +225,8 @@ class Simulation:
             p1 = ref
             for q in ti.static(range(len(self.model.motions))):
                 if k == q:
-                    p0 = self.model.motions[q].position(ref, t)
-                    p1 = self.model.motions[q].position(ref, t + dt)
+                    p0 = self.model.motions[q].place(self.poses[q, 0], ref)
+                    p1 = self.model.motions[q].place(self.poses[q, 1], ref)
             s.x[self.n + g] = p0
             s.v[self.n + g] = (p1 - p0) / dt
             self.nl.flag_moved(self.n + g, p0)

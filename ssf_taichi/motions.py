@@ -2,8 +2,10 @@
 
 Contract (the `Motion` protocol): a motion is a frozen, hashable object with
   - `dim` (2 or 3),
-  - `position(ref, t)` (`@ti.func`): where the material point whose position at t = 0 is `ref`
-    (m) is at time t (s),
+  - `pose(t)` (`@ti.func`): the motion's state at time t (s) as a small vector (a rotation's
+    cos and sin), computed once per step, and `place(pose, ref)` (`@ti.func`): where the
+    material point whose position at t = 0 is `ref` (m) is in that pose;
+    `position(ref, t) = place(pose(t), ref)`,
   - `velocity(x, t)` (`@ti.func`): velocity (m/s) of the material point now at x,
   - `position_np(ref, t)` / `velocity_np(x, t)`: the same on the host, arrays (N, dim),
   - `describe()`: a JSON-able dict.
@@ -50,11 +52,19 @@ class Rotation:
 
     # -- device ---------------------------------------------------------------------------
     @ti.func
+    def pose(self, t):
+        th = self.omega * t
+        return ti.Vector([ti.cos(th), ti.sin(th)])
+
+    @ti.func
     def position(self, ref, t):
+        return self.place(self.pose(t), ref)
+
+    @ti.func
+    def place(self, pose, ref):
         c = ti.Vector(self.center)
         r = ref - c
-        th = self.omega * t
-        cs, sn = ti.cos(th), ti.sin(th)
+        cs, sn = pose[0], pose[1]
         out = ref
         if ti.static(self.dim == 2):
             out = c + ti.Vector([cs * r[0] - sn * r[1], sn * r[0] + cs * r[1]])
@@ -115,8 +125,16 @@ class Translation:
         return any(c != 0.0 for c in self.u)
 
     @ti.func
+    def pose(self, t):
+        return ti.Vector([t, 0.0])
+
+    @ti.func
+    def place(self, pose, ref):
+        return ref + ti.Vector(self.u) * pose[0]
+
+    @ti.func
     def position(self, ref, t):
-        return ref + ti.Vector(self.u) * t
+        return self.place(self.pose(t), ref)
 
     @ti.func
     def velocity(self, x, t):
