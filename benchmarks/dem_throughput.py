@@ -96,21 +96,6 @@ def bench_drum3d(steps: int, kernel=None) -> dict:
 
 
 @ti.kernel
-def _k_build(sim: ti.template(), n: ti.i32):
-    ti.loop_config(serialize=True)
-    for _k in range(n):
-        sim.nl.rebuild[None] = 1
-        sim.nl.build(False)
-
-
-@ti.kernel
-def _k_forces(sim: ti.template(), t: ti.f64, dt: ti.f64, n: ti.i32):
-    ti.loop_config(serialize=True)
-    for _k in range(n):
-        sim._forces(t, dt)
-
-
-@ti.kernel
 def _k_integrate(sim: ti.template(), n: ti.i32):
     ti.loop_config(serialize=True)
     for _k in range(n):
@@ -118,29 +103,31 @@ def _k_integrate(sim: ti.template(), n: ti.i32):
 
 
 def breakdown(steps: int = 2000) -> dict:
-    """us per step of each part of the drum2d step with the serial kernel, each part repeated
-    `reps` times inside one serial launch (no launch overhead), and the rebuild frequency."""
+    """us per step of the drum2d step with the serial kernel, by ablation (every part inside the
+    one fused launch, as in a run): the full step; the same with the list rebuilt every step
+    (skin 0) gives the cost of one rebuild; integration is timed alone in one serial launch;
+    the force terms are the rest."""
     sim = _drum2d("serial")
-    out = {}
     total = time_steps(sim, steps)
-    reps = 500
-    parts = (("list + grid rebuild (when due)", lambda n: _k_build(sim, n)),
-             ("force terms (pairs, walls, geometry)", lambda n: _k_forces(sim, sim.t, sim.dt, n)),
-             ("integration", lambda n: _k_integrate(sim, n)))
-    for name, fn in parts:
-        fn(1)
-        ti.sync()
-        t0 = time.perf_counter()
-        fn(reps)
-        ti.sync()
-        out[name] = 1e6 * (time.perf_counter() - t0) / reps
     b0, s0 = sim.nl.builds[None], sim.step_count
     sim.advance(steps)
     per = (sim.nl.builds[None] - b0) / (sim.step_count - s0)
-    out["rebuilds per 1000 steps"] = 1000 * per
-    out["rebuild amortised per step"] = out["list + grid rebuild (when due)"] * per
-    out["full step (serial kernel, guards included)"] = 1e6 * total
-    return out
+    every = _drum2d("serial", skin=0.0)
+    total_rebuild = time_steps(every, steps)
+    rebuild = (total_rebuild - total) / max(1e-12, 1.0 - per)
+    reps = 2000
+    _k_integrate(sim, 1)
+    ti.sync()
+    t0 = time.perf_counter()
+    _k_integrate(sim, reps)
+    ti.sync()
+    integ = (time.perf_counter() - t0) / reps
+    return {"full step (serial kernel, guards included)": 1e6 * total,
+            "one list + grid rebuild": 1e6 * rebuild,
+            "rebuilds per 1000 steps": 1000 * per,
+            "rebuild amortised per step": 1e6 * rebuild * per,
+            "integration": 1e6 * integ,
+            "force terms and the rest (by difference)": 1e6 * (total - rebuild * per - integ)}
 
 
 def main(argv=None):
