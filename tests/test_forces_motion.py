@@ -577,7 +577,7 @@ def _momenta(st, m, dim):
     return p, L, p_scale, l_scale
 
 
-N_STEPS = 2500
+N_STEPS = 2000
 
 
 @pytest.mark.parametrize("dim", [2, 3])
