@@ -168,9 +168,13 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
     assert s["parameters"]["diameter"] == {"value": 0.15, "unit": "m"}
     assert s["parameters"]["n_particles"]["value"] == 150
     assert s["steps"] == round(0.05 / s["dt_s"])
-    assert s["dt_s"] == pytest.approx(2.0859e-5, rel=1e-3)
+    # default dt = t_n/100 of a wheat pair, t_n = pi / sqrt(k/m_eff - (eta/2 m_eff)^2), m_eff = m/2
+    # (k_n 125 N/m, eta_n 0.079 kg/s, m 7.2e-5 kg; docs/model.md section 1.2), from the numbers
+    m_eff = 7.2e-5 / 2
+    t_n = 3.141592653589793 / (125.0 / m_eff - (0.079 / (2 * m_eff)) ** 2) ** 0.5
+    assert s["dt_s"] == pytest.approx(t_n / 100, rel=1e-9)
     assert s["wall_time_s"] > 0 and s["particle_steps_per_s"] > 0
     assert "taichi" in s["versions"] and "ssf_taichi" in s["versions"]
-    omega, R = 0.5 * 2 * 3.141592653589793 / 60, 0.075
-    assert s["results"]["froude"] == pytest.approx(omega ** 2 * R / 9.81, rel=1e-6)
+    # Fr = omega^2 R / g at 0.5 rpm, R 0.075 m: (0.05236 1/s)^2 x 0.075 m / 9.81 = 2.096e-5 (hand value)
+    assert s["results"]["froude"] == pytest.approx(2.096e-5, rel=1e-3)
     assert s["results"]["top_area_volume_ratio_per_m"] > 0
