@@ -1,0 +1,852 @@
+#!/usr/bin/env python
+"""Mutation check of the physics: a wrong sign or a swapped parameter in any physics term must
+make the fast test suite fail.
+
+What it does
+  MUTANTS below is a hand-written table of small, deliberate bugs in the physics ("mutants"):
+  (id, file, original snippet, mutated snippet, what it breaks). For each mutant the script
+    1. checks that the original snippet occurs EXACTLY ONCE in its file (else the mutant is an
+       error: the table must be kept in step with the code, see "Maintenance"), and that the
+       mutated file still compiles,
+    2. copies a snapshot of the working tree (without .git, .venv, outputs, caches) into a private
+       temporary folder, applies the mutant there and runs the fast suite in that copy:
+         <venv python> -m pytest -x -q -p no:cacheprovider <physics-heavy test files> <the rest>
+       with cwd = the copy and PYTHONPATH = the copy (so the copy's `ssf_taichi` and `scenes` are
+       imported, not the editable install; verified before anything runs), a private settled-bed
+       cache (SSF_CACHE) and a Taichi kernel cache of its own (TI_OFFLINE_CACHE_FILE_PATH),
+    3. records the outcome: `killed` (pytest exit 1: a test failed; the first failing test is
+       recorded), `survived` (exit 0: no test noticed the bug), `error` (exit 2-5: the mutant is
+       not valid code or broke collection, or its snippet is missing/ambiguous: fix the table),
+       `timeout` (ran longer than --timeout). A hard crash of the test process (killed by a
+       signal) counts as killed ("crash").
+  Before the mutants the unmutated snapshot runs once (the baseline); it must pass, else the
+  check aborts (exit 2). The snapshot is taken once at the start, so colleagues' edits during the
+  run do not leak into it.
+
+How to run
+  python tools/mutation_check.py                    # everything (baseline + every mutant)
+  python tools/mutation_check.py --list             # the table, with the snippet check
+  python tools/mutation_check.py --only contact.normal_spring_sign walls.mantle_normal_outward
+  options: --jobs N (mutants in parallel, default 1: the reference machine has 2 cores),
+           --timeout S (per suite run, default 900 s), --keep (keep the temporary copies and
+           logs), --json OUT (machine-readable results), --skip-baseline (only with --only, for
+           quick iterations on one mutant), --retries N / --retry-wait S (re-snapshot and retry
+           a failing baseline, e.g. while a colleague is in the middle of an edit).
+  Output: one line per mutant as it finishes, then a table (id, file, status, killing test,
+  seconds) and the line `mutants: K killed, S survived, E errors, T timeouts of N`.
+  Exit status 0 only if every mutant was killed and every snippet was found exactly once.
+
+How long it takes
+  Measured (83 mutants, --jobs 1, 2 shared CPU cores, Taichi CPU backend): 31 min in all. The
+  baseline is one full fast-suite run (2.5 min with a warm kernel cache, 6 min cold); a killed
+  mutant costs its Taichi compilation plus the tests up to the first failure, 3-70 s (median
+  7 s: the physics-heavy test files run first, the tests of the mutated module before them); a
+  survivor costs a full suite run (2-4 min). Expect longer on a loaded machine.
+
+Policy
+  Run this check, and keep it green (every mutant killed), before closing any change to the
+  physics (contact laws, force terms, walls, motions, integrators, state, neighbour lists,
+  modules). A survivor is a physics term the tests do not pin down: add the test that kills it,
+  do not delete the mutant. When a new physics module or force term lands, add its mutants here
+  (signs, swapped parameters, wrong coupling direction, a dropped factor) in the same change.
+
+Maintenance
+  A mutant's original snippet must occur exactly once in its file; when code moves, the script
+  fails loudly ("missing" / "ambiguous") and the snippet must be updated (widen it with a
+  neighbouring line to make it unique). A mutant must be real physics: not semantically
+  equivalent to the original (its description says why it is not).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: physics-heavy, fast test files: run first so that most mutants die early
+FAST_TESTS = ("tests/test_forces_motion.py", "tests/test_contact.py", "tests/test_walls.py",
+              "tests/test_grid.py", "tests/test_heat.py", "tests/test_water.py")
+#: test files run before FAST_TESTS for a mutant of a given source file (only a speed-up)
+FIRST_TESTS = {
+    "ssf_taichi/modules/heat.py": ("tests/test_heat.py",),
+    "ssf_taichi/modules/water.py": ("tests/test_water.py",),
+    "ssf_taichi/modules/spray.py": ("tests/test_water.py",),
+    "ssf_taichi/neighbours.py": ("tests/test_grid.py",),
+}
+DEFAULT_TIMEOUT_S = 900
+#: top-level entries of the repository that are not copied
+SKIP_TOP = {".git", ".venv", "outputs", ".pytest_cache", "build"}
+#: entries skipped at any depth
+SKIP_ANY = ("__pycache__", "*.egg-info", "*.pyc")
+
+
+@dataclass(frozen=True)
+class Mutant:
+    id: str
+    file: str
+    original: str
+    mutated: str
+    breaks: str
+
+
+M = Mutant
+C, F, W, MO = "ssf_taichi/contact.py", "ssf_taichi/forces.py", "ssf_taichi/walls.py", "ssf_taichi/motions.py"
+I, E, S = "ssf_taichi/integrators.py", "ssf_taichi/engine.py", "ssf_taichi/state.py"
+MAT, K, NB = "ssf_taichi/material.py", "ssf_taichi/constants.py", "ssf_taichi/neighbours.py"
+H, WA, SP = "ssf_taichi/modules/heat.py", "ssf_taichi/modules/water.py", "ssf_taichi/modules/spray.py"
+
+MUTANTS: tuple[Mutant, ...] = (
+    # ---------------------------------------------------------------- normal force (Eq. 2.1)
+    M("contact.normal_spring_sign", C,
+      "f = k_n * delta - eta_n * v_rel_n",
+      "f = -k_n * delta - eta_n * v_rel_n",
+      "normal spring attracts instead of repelling (F_n = -k delta - eta v_n): overlapping grains "
+      "pull together; differs for every delta > 0"),
+    M("contact.normal_dashpot_sign", C,
+      "f = k_n * delta - eta_n * v_rel_n",
+      "f = k_n * delta + eta_n * v_rel_n",
+      "normal dashpot injects energy (restitution > 1) instead of dissipating; differs whenever "
+      "v_n != 0 and eta_n > 0"),
+    M("forces.normal_kn_eta_swapped", F,
+      "self.mat.k_n, self.mat.eta_n,",
+      "self.mat.eta_n, self.mat.k_n,",
+      "k_n and eta_n swapped in the call of normal_force (stiffness 0.079 N/m, damping 125 kg/s); "
+      "k_n != eta_n so the force differs"),
+    M("contact.normal_clamp_dropped", C,
+      "f = ti.max(f, 0.0)",
+      "f = ti.max(f, f)",
+      "clamp_normal=True no longer clips the tensile dashpot pull at zero (the clamped law equals "
+      "the unclamped one); differs when k delta - eta v_n < 0 (separating contacts)"),
+    M("contact.normal_clamp_inverted", C,
+      "if ti.static(clamp):",
+      "if ti.static(not clamp):",
+      "the clamp is applied to the unclamped (thesis) law and not to the clamped one; differs for "
+      "every separating contact with a tensile dashpot force"),
+    # ---------------------------------------------------------------- tangential law (Eq. 2.4)
+    M("contact.coulomb_abs_dropped", C,
+      "f_coul = mu * ti.abs(f_n)",
+      "f_coul = mu * f_n",
+      "Coulomb cap mu F_n without |.|: for a tensile (negative) unclamped F_n the cap is negative, "
+      "the Coulomb branch is selected and the friction force points along the slip"),
+    M("contact.friction_mu_gamma_swapped", C,
+      "f_visc = gamma * speed\n        f_coul = mu * ti.abs(f_n)",
+      "f_visc = mu * speed\n        f_coul = gamma * ti.abs(f_n)",
+      "mu and gamma swapped between the viscous and the Coulomb branch (mu != gamma in every "
+      "material used)"),
+    M("contact.viscous_speed_squared", C,
+      "f_visc = gamma * speed",
+      "f_visc = gamma * speed * speed",
+      "viscous branch quadratic in the slip speed instead of linear; differs for |v_t| != 1 m/s"),
+    M("contact.branch_selection_inverted", C,
+      "if f_coul < f_visc:",
+      "if f_coul > f_visc:",
+      "regularised Coulomb picks max(gamma|v_t|, mu|F_n|) instead of the min; differs whenever "
+      "the two branches differ"),
+    M("contact.friction_along_slip", C,
+      "f = -mag / speed * v_t",
+      "f = mag / speed * v_t",
+      "friction force along the slip (accelerates it) instead of opposing it"),
+    M("contact.viscous_coefficient_decay", C,
+      "g = gamma * (1.0 - ti.exp(-x)) / x",
+      "g = gamma * ti.exp(-x)",
+      "exponential integrator uses the end-of-step decay factor exp(-x) instead of the step mean "
+      "(1 - exp(-x))/x (per-contact path: unequal masses); differs for every x > 0"),
+    M("contact.viscous_coefficient_bed_dropped", C,
+      "x = bed * gamma * inv_m_t * dt",
+      "x = gamma * inv_m_t * dt",
+      "bed factor (2 or 2.5) dropped from the per-contact exponential friction rate x; bed != 1"),
+    M("contact.viscous_coefficient_small_x", C,
+      "g = gamma * (1.0 - 0.5 * x)",
+      "g = gamma * (1.0 + 0.5 * x)",
+      "wrong sign of the first-order term of (1 - exp(-x))/x for x < 1e-6 (tiny gamma or dt); "
+      "relative error x, not zero"),
+    M("material.viscous_factor_no_division", MAT,
+      "-math.expm1(-x) / x",
+      "-math.expm1(-x)",
+      "host viscous_factor (uniform-mass path of the exponential friction) returns 1 - exp(-x) "
+      "instead of (1 - exp(-x))/x; differs for x != 1"),
+    M("engine.gamma_eff_bodies_swapped", E,
+      "((mat.gamma_pp, 2), (mat.gamma_pw, 1))",
+      "((mat.gamma_pp, 1), (mat.gamma_pw, 2))",
+      "uniform-mass exponential friction: a pair counted as one moving body and a wall contact "
+      "as two (x wrong by 2 for both)"),
+    M("engine.gamma_eff_explicit_swapped", E,
+      "g = [mat.gamma_pp, mat.gamma_pw]",
+      "g = [mat.gamma_pw, mat.gamma_pp]",
+      "explicit friction with uniform masses: grain-grain contacts use gamma_pw and walls gamma_pp "
+      "(gamma_pp != gamma_pw)"),
+    M("forces.tangential_projection_dropped", F,
+      "vt = vrel_t - vrel_t.dot(n) * n",
+      "vt = vrel_t",
+      "the normal part of the relative velocity is not removed from the slip: friction also acts "
+      "along n; differs whenever v_rel . n != 0"),
+    # ---------------------------------------------------------------- friction values per contact kind
+    M("forces.pair_mu_is_wall_mu", F,
+      "mu = self.mat.mu_pp",
+      "mu = self.mat.mu_pw",
+      "grain-grain contacts use the wall friction coefficient mu_pw (mu_pp != mu_pw)"),
+    M("forces.geometry_mu_is_pair_mu", F,
+      "mu = self.mat.mu_pw\n            if ti.static(kind == 0):",
+      "mu = self.mat.mu_pp\n            if ti.static(kind == 0):",
+      "grain-geometry contacts (baffles, blades) use the grain-grain mu_pp"),
+    M("forces.wall_mu_is_pair_mu", F,
+      "vrel_t, self.mat.mu_pw,",
+      "vrel_t, self.mat.mu_pp,",
+      "analytic-wall contacts use the grain-grain mu_pp"),
+    M("forces.gamma_pp_pw_swapped", F,
+      "gamma = self.mat.gamma_pp if ti.static(kind == 0) else self.mat.gamma_pw",
+      "gamma = self.mat.gamma_pw if ti.static(kind == 0) else self.mat.gamma_pp",
+      "per-contact friction (unequal masses, exponential): gamma_pp and gamma_pw swapped"),
+    M("forces.gamma_eff_index_swapped", F,
+      "g = self.sim.gamma_eff[kind]",
+      "g = self.sim.gamma_eff[1 - kind]",
+      "precomputed friction coefficient (uniform masses or explicit): pairs read the wall value "
+      "and walls the pair value"),
+    M("forces.gamma_spin_factor_dropped", F,
+      "inv_m_t = (self.s.inv_mass[i] + im_j) * ti.static(self.spin_factor)",
+      "inv_m_t = self.s.inv_mass[i] + im_j",
+      "per-contact exponential friction ignores the rotational inverse mass R^2/I (factor 3.5 "
+      "with spin; equivalent only without rotation)"),
+    M("material.spin_factor_inverted", MAT,
+      "1.0 + (1.0 / INERTIA_FACTOR if self.rotation else 0.0)",
+      "1.0 + (INERTIA_FACTOR if self.rotation else 0.0)",
+      "tangential inverse mass per 1/m is 1 + I/(m R^2) = 1.4 instead of 1 + m R^2/I = 3.5 with "
+      "spin"),
+    # ---------------------------------------------------------------- spin velocity and torque
+    M("contact.spin_velocity_2d_sign", C,
+      "return ti.Vector([-w[0] * r[1], w[0] * r[0]])",
+      "return ti.Vector([w[0] * r[1], -w[0] * r[0]])",
+      "2D spin velocity clockwise (w x r with the wrong sign); differs for every w != 0"),
+    M("contact.spin_velocity_3d_order", C,
+      "return w.cross(r)",
+      "return r.cross(w)",
+      "3D spin velocity r x w = -(w x r)"),
+    M("contact.torque_2d_order", C,
+      "return ti.Vector([cross2(r, f)])",
+      "return ti.Vector([cross2(f, r)])",
+      "2D torque f x r = -(r x f)"),
+    M("contact.torque_3d_order", C,
+      "return r.cross(f)",
+      "return f.cross(r)",
+      "3D torque f x r = -(r x f)"),
+    M("forces.pair_own_spin_sign", F,
+      "vrel_t += spin_velocity(self.spin(i), -ri * n)\n                if ti.static(kind == 0):",
+      "vrel_t += spin_velocity(self.spin(i), ri * n)\n                if ti.static(kind == 0):",
+      "grain i's spin velocity taken at its far side (+r_i n) instead of the contact point "
+      "(-r_i n) in grain-grain and grain-geometry contacts"),
+    M("forces.pair_partner_spin_sign", F,
+      "vrel_t -= spin_velocity(self.spin(j), rj * n)",
+      "vrel_t += spin_velocity(self.spin(j), rj * n)",
+      "the partner's spin velocity is added to the slip instead of subtracted (v_rel = v_i - v_j "
+      "at the contact point)"),
+    M("forces.pair_own_torque_sign", F,
+      "tqi -= ri * tn",
+      "tqi += ri * tn",
+      "grain i's torque from a grain-grain contact has the wrong sign (friction spins it up "
+      "against the slip)"),
+    M("forces.pair_reaction_torque_sign", F,
+      "s.tq[j] -= s.radius[j] * tn",
+      "s.tq[j] += s.radius[j] * tn",
+      "serial kernel: the partner's reaction torque (r_j n) x (-F_t) has the wrong sign"),
+    M("forces.pair_gather_torque_sign", F,
+      "tqj -= self.ptn[p]",
+      "tqj += self.ptn[p]",
+      "parallel kernel: the gathered reaction torque has the wrong sign"),
+    M("forces.pair_reaction_force_sign", F,
+      "s.f[j] -= fc",
+      "s.f[j] += fc",
+      "serial kernel: the partner receives +F instead of -F (Newton's third law broken)"),
+    M("forces.pair_gather_force_sign", F,
+      "fj -= self.pf[p]",
+      "fj += self.pf[p]",
+      "parallel kernel: the gathered reaction force has the wrong sign"),
+    M("forces.pair_partner_velocity_sign", F,
+      "fc_, ft, visc_, has_t_ = self.law(delta, n, self.vel_n(i) - vj_n",
+      "fc_, ft, visc_, has_t_ = self.law(delta, n, self.vel_n(i) + vj_n",
+      "normal dashpot sees v_i + v_j instead of the relative velocity v_i - v_j"),
+    M("forces.geometry_torque_sign", F,
+      "_hit, fc, tn, ovk, v, h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)\n"
+      "            fi += fc\n            if ti.static(s.rotation):\n"
+      "                tqi -= s.radius[i] * tn",
+      "_hit, fc, tn, ovk, v, h = self.body(i, nl.gnbr[i * nl.gcap + k], dt)\n"
+      "            fi += fc\n            if ti.static(s.rotation):\n"
+      "                tqi += s.radius[i] * tn",
+      "torque from grain-geometry friction has the wrong sign"),
+    # ---------------------------------------------------------------- walls
+    M("forces.wall_velocity_sign", F,
+      "vrel_t = self.vel_t(i) - vw",
+      "vrel_t = self.vel_t(i) + vw",
+      "slip against a moving wall uses v_i + v_wall: the drum wall drags the bed backwards "
+      "(differs for every moving wall)"),
+    M("forces.wall_normal_flipped", F,
+      "fc, ft, visc, has_t = self.law(delta, n, self.vel_n(i) - vw",
+      "fc, ft, visc, has_t = self.law(delta, -n, self.vel_n(i) - vw",
+      "wall force along -n: the wall pulls the grain into it"),
+    M("forces.wall_own_spin_sign", F,
+      "vrel_t += spin_velocity(self.spin(i), -ri * n)\n            g = self.gamma_step(1, i, 0.0, dt)",
+      "vrel_t -= spin_velocity(self.spin(i), -ri * n)\n            g = self.gamma_step(1, i, 0.0, dt)",
+      "a grain's spin enters its slip against a wall with the wrong sign (rolling on the wall "
+      "becomes sliding)"),
+    M("forces.wall_torque_sign", F,
+      "fc, tn, ovk, v, h = self.wall(i, w, t, dt)\n            fi += fc\n"
+      "            if ti.static(s.rotation):\n                tqi -= s.radius[i] * tn",
+      "fc, tn, ovk, v, h = self.wall(i, w, t, dt)\n            fi += fc\n"
+      "            if ti.static(s.rotation):\n                tqi += s.radius[i] * tn",
+      "torque from wall friction has the wrong sign"),
+    M("walls.plane_gap_sign", W,
+      "gap = (x - p).dot(n)",
+      "gap = (p - x).dot(n)",
+      "plane gap measured against its normal: grains inside the domain overlap the plane"),
+    M("walls.plane_velocity_sign", W,
+      "if ti.static(self.moving):\n            v = rotation_velocity(self.rotation, x - gap * n)",
+      "if ti.static(self.moving):\n            v = -rotation_velocity(self.rotation, x - gap * n)",
+      "turning end plates move against their Rotation"),
+    M("walls.mantle_normal_outward", W,
+      "n = -r / rho",
+      "n = r / rho",
+      "drum mantle normal points out of the drum: the mantle pushes grains outwards"),
+    M("walls.mantle_velocity_sign", W,
+      "gap = self.radius - rho\n        v = rotation_velocity(self.rotation, x - gap * n)",
+      "gap = self.radius - rho\n        v = -rotation_velocity(self.rotation, x - gap * n)",
+      "drum mantle material turns against the drum's Rotation"),
+    M("walls.mantle_velocity_at_centre", W,
+      "gap = self.radius - rho\n        v = rotation_velocity(self.rotation, x - gap * n)",
+      "gap = self.radius - rho\n        v = rotation_velocity(self.rotation, x)",
+      "mantle velocity taken at the grain centre (omega rho) instead of the foot point on the wall "
+      "(omega R); differs by the factor rho/R != 1"),
+    M("walls.rotation_velocity_of_axis", W,
+      "return rot.velocity(x, 0.0)",
+      "return rot.velocity(ti.Vector(rot.center), 0.0)",
+      "rotation_velocity returns the velocity of the axis point (zero): every turning wall acts "
+      "as a fixed wall"),
+    # ---------------------------------------------------------------- prescribed motions
+    M("motions.rotation_angle_sign", MO,
+      "th = self.omega * t\n        return ti.Vector([ti.cos(th), ti.sin(th)])",
+      "th = -self.omega * t\n        return ti.Vector([ti.cos(th), ti.sin(th)])",
+      "device Rotation.pose turns by -omega t: geometry particles turn backwards"),
+    M("motions.rotation_rodrigues_cross_order", MO,
+      "out = c + r * cs + a.cross(r) * sn + a * r.dot(a) * (1 - cs)",
+      "out = c + r * cs + r.cross(a) * sn + a * r.dot(a) * (1 - cs)",
+      "3D Rodrigues rotation with r x a: 3D geometry turns backwards about its axis"),
+    M("motions.rotation_velocity_2d_sign", MO,
+      "v = self.omega * ti.Vector([-r[1], r[0]])",
+      "v = self.omega * ti.Vector([r[1], -r[0]])",
+      "2D wall velocity clockwise for omega > 0 (device Rotation.velocity)"),
+    M("motions.rotation_velocity_3d_order", MO,
+      "v = self.omega * ti.Vector(self.axis).cross(r)",
+      "v = self.omega * r.cross(ti.Vector(self.axis))",
+      "3D wall velocity r x a = -(a x r)"),
+    M("engine.geometry_velocity_sign", E,
+      "s.v[self.n + g] = (p1 - p0) / dt",
+      "s.v[self.n + g] = (p0 - p1) / dt",
+      "geometry particles report the opposite of their displacement velocity"),
+    M("engine.geometry_position_ahead", E,
+      "s.x[self.n + g] = p0",
+      "s.x[self.n + g] = p1",
+      "geometry particles placed at their position at t + dt instead of t"),
+    # ---------------------------------------------------------------- integrator and gravity
+    M("integrators.kick_sign", I,
+      "vn = s.v[i] + a * dt",
+      "vn = s.v[i] - a * dt",
+      "leap-frog velocity update subtracts F/m dt"),
+    M("integrators.drift_old_velocity", I,
+      "s.v[i] = vn\n            xn = s.x[i] + vn * dt",
+      "xn = s.x[i] + s.v[i] * dt\n            s.v[i] = vn",
+      "position advanced with the old v(t - dt/2) (explicit Euler) instead of v(t + dt/2); not "
+      "equivalent because s.v[i] is read before it is overwritten"),
+    M("integrators.spin_sign", I,
+      "wn = s.w[i] + al * dt",
+      "wn = s.w[i] - al * dt",
+      "spin update subtracts the angular acceleration"),
+    M("integrators.spin_uses_inverse_mass", I,
+      "al = s.tq[i] * s.inv_inertia[i]",
+      "al = s.tq[i] * s.inv_mass[i]",
+      "angular acceleration tq/m instead of tq/I (inverse mass and inverse inertia swapped)"),
+    M("integrators.v_est_sign", I,
+      "s.v_est[i] = vn + 0.5 * dt * a",
+      "s.v_est[i] = vn - 0.5 * dt * a",
+      "predicted dashpot velocity v(t+dt/2) - a dt/2 (= v(t), one step late) instead of "
+      "v(t+dt/2) + a dt/2"),
+    M("integrators.w_est_not_predicted", I,
+      "s.w_est[i] = wn + 0.5 * dt * al",
+      "s.w_est[i] = wn",
+      "'predicted_all': the spin estimate is the lagged half-step spin (no a dt/2 correction)"),
+    M("engine.gravity_times_inverse_mass", E,
+      "ti.Vector(self.model.gravity, dt=self.real) / s.inv_mass[i]",
+      "ti.Vector(self.model.gravity, dt=self.real) * s.inv_mass[i]",
+      "gravity force g/m instead of m g"),
+    M("engine.gravity_sign", E,
+      "s.f[i] = ti.Vector(self.model.gravity, dt=self.real) / s.inv_mass[i]",
+      "s.f[i] = -ti.Vector(self.model.gravity, dt=self.real) / s.inv_mass[i]",
+      "gravity points up"),
+    # ---------------------------------------------------------------- inertia
+    M("state.inverse_inertia_factor", S,
+      "ii[:n] = 1.0 / (INERTIA_FACTOR * mass * radius ** 2)",
+      "ii[:n] = INERTIA_FACTOR / (mass * radius ** 2)",
+      "inverse inertia 0.4/(m r^2) instead of 1/(0.4 m r^2) (factor 6.25)"),
+    M("constants.inertia_factor_disc", K,
+      "INERTIA_FACTOR = 0.4",
+      "INERTIA_FACTOR = 0.5",
+      "moment of inertia of a disc/cylinder (m r^2 / 2) instead of a solid sphere (2/5 m r^2)"),
+    # ---------------------------------------------------------------- Verlet list
+    M("neighbours.skin_criterion_full_skin", NB,
+      "(0.5 * self.skin) ** 2",
+      "(1.0 * self.skin) ** 2",
+      "rebuild only after a particle moved a whole skin: two grains can approach by 2 skin between "
+      "builds and a contact is missed"),
+    M("neighbours.cutoff_no_skin", NB,
+      "if j > i:\n            cut = s.radius[i] + s.radius[j] + self.skin",
+      "if j > i:\n            cut = s.radius[i] + s.radius[j]",
+      "forward list cut-off without the skin: pairs that come into contact between builds are "
+      "missing"),
+    M("neighbours.reverse_cutoff_no_skin", NB,
+      "if i < j:\n            cut = s.radius[i] + s.radius[j] + self.skin",
+      "if i < j:\n            cut = s.radius[i] + s.radius[j]",
+      "parallel kernel: the reverse list omits pairs within the skin, so their reaction is lost "
+      "once they touch"),
+    # ---------------------------------------------------------------- heat
+    M("heat.alpha_slope_sign", H,
+      "ti.f64(self._a0) + ti.f64(self._slope) *",
+      "ti.f64(self._a0) - ti.f64(self._slope) *",
+      "device alpha(T) decreases with temperature (slope sign) in the kernel"),
+    M("heat.alpha_slope_sign_host", H,
+      "self.alpha0_per_s + self.alpha_slope_per_s_K * dT",
+      "self.alpha0_per_s - self.alpha_slope_per_s_K * dT",
+      "host HeatParams.alpha (Table 5.1 law, a-priori stability bound) with the slope sign "
+      "reversed"),
+    M("heat.alpha_own_temperature", H,
+      "(0.5 * (Ti + Tj) - ti.f64(self._ref))",
+      "(Ti - ti.f64(self._ref))",
+      "alpha of a pair evaluated at T_i instead of the pair mean: asymmetric, not conservative "
+      "(differs whenever T_i != T_j and slope != 0)"),
+    M("heat.exchange_sign", H,
+      "flux = a * (self.T[j] - self.T[i]) * dt",
+      "flux = a * (self.T[i] - self.T[j]) * dt",
+      "heat flows from cold to hot grains"),
+    M("heat.exchange_not_conservative", H,
+      "self.dT[j] -= flux",
+      "self.dT[j] += flux",
+      "the partner gains the same heat as grain i instead of losing it"),
+    M("heat.wall_exchange_sign", H,
+      "flux = aw * (Tw - self.T[i]) * dt",
+      "flux = aw * (self.T[i] - Tw) * dt",
+      "the wall heats grains that are hotter than it (flux sign)"),
+    M("heat.wall_coefficient_is_contact", H,
+      "aw = ti.f64(self._aw)",
+      "aw = ti.f64(self._a0)",
+      "wall exchange uses the contact alpha0 instead of alpha_wall (0.0113 vs 0.003 1/s)"),
+    M("heat.source_sign", H,
+      "self.T[i] += self.dT[i] + self.src[i] * dt",
+      "self.T[i] += self.dT[i] - self.src[i] * dt",
+      "prescribed heating (needle-probe pen) cools"),
+    # ---------------------------------------------------------------- water and spray
+    M("water.absorption_rate_no_dt", WA,
+      "a = ti.min(vf, kabs * dt)",
+      "a = ti.min(vf, kabs)",
+      "absorption beyond V_abs0 of k_abs per step instead of k_abs dt_w (a rate); equal only at "
+      "dt_w = 1 s"),
+    M("water.pore_fill_removes_V0", WA,
+      "vf -= V0 - va",
+      "vf -= V0",
+      "filling the pores removes V_abs0 from the free water instead of the missing V_abs0 - v_abs "
+      "(water destroyed when v_abs > 0)"),
+    M("water.fill_direction_swapped", WA,
+      "self.recv[j] += a\n            self.given[i] += a",
+      "self.recv[i] += a\n            self.given[j] += a",
+      "FILL transfer runs from receiver to donor"),
+    M("water.share_direction_swapped", WA,
+      "self.dfree[j] += self.share[i]\n            self.dfree[i] += self.share[j]",
+      "self.dfree[j] += self.share[j]\n            self.dfree[i] += self.share[i]",
+      "each grain receives its own share back instead of its neighbour's (no net sharing)"),
+    M("water.wall_grains_pass_water", WA,
+      "self.F[i] = vf if self.is_wall[i] == 0 else 0.0",
+      "self.F[i] = vf",
+      "grains touching a wall pass their free water on (the thesis' no-pass rule dropped)"),
+    M("water.share_excludes_donor", WA,
+      "s = ti.f64(self._f) * rest / (self.nb[i] + 1)",
+      "s = ti.f64(self._f) * rest / self.nb[i]",
+      "equal sharing among the nb neighbours only (donor keeps nothing) instead of nb + 1 grains"),
+    M("spray.volume_ignores_window", SP,
+      "return self.rate_m3_s * max(0.0, min(t1, self.t_off_s) - max(t0, self.t_on_s))",
+      "return self.rate_m3_s * max(0.0, t1 - t0)",
+      "sprayed volume ignores the spraying window [t_on, t_off)"),
+    M("spray.wall_share_swapped", SP,
+      "out += (1.0 - f_wall) * vol * w",
+      "out += f_wall * vol * w",
+      "the surface receives the wall share: deposited volume != sprayed volume (wall_fraction != 0.5)"),
+    M("spray.upper_half_inverted", SP,
+      "use &= pts[:, 1] >= np.median(z)",
+      "use &= pts[:, 1] <= np.median(z)",
+      "nozzles wet the lower instead of the upper half of the exposed surface"),
+)
+
+
+# ------------------------------------------------------------------ snapshot and copies
+
+def _ignore(root: Path):
+    import fnmatch
+
+    def ignore(dirname, names):
+        out = set()
+        top = Path(dirname).resolve() == root
+        for n in names:
+            if top and (n in SKIP_TOP or n.startswith(".mutation")):
+                out.add(n)
+            elif any(fnmatch.fnmatch(n, p) for p in SKIP_ANY):
+                out.add(n)
+        return out
+    return ignore
+
+
+def copy_tree(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst, ignore=_ignore(src.resolve()), symlinks=True)
+    return dst
+
+
+def venv_python() -> str:
+    p = ROOT / ".venv" / "bin" / "python"
+    return str(p) if p.exists() else sys.executable
+
+
+def suite_env(copy: Path, ticache: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTEST_ADDOPTS")}
+    env.update(PYTHONPATH=str(copy), SSF_CACHE=str(copy / ".ssf_cache"),
+               TI_OFFLINE_CACHE_FILE_PATH=str(ticache), MPLBACKEND="Agg",
+               PYTHONDONTWRITEBYTECODE="1", COLUMNS="200")
+    return env
+
+
+def sanity_check(copy: Path, python: str, env: dict) -> None:
+    """The copy's packages must be the ones imported (not the editable install)."""
+    code = "import ssf_taichi, scenes; print(ssf_taichi.__file__); print(scenes.__file__)"
+    res = subprocess.run([python, "-c", code], cwd=copy, env=env, capture_output=True, text=True,
+                         timeout=300)
+    lines = [ln.strip() for ln in res.stdout.splitlines() if ln.strip()]
+    paths = [Path(ln).resolve() for ln in lines[-2:]] if len(lines) >= 2 else []
+    base = copy.resolve()
+    ok = res.returncode == 0 and len(paths) == 2 and all(base in p.parents for p in paths)
+    if not ok:
+        sys.exit(f"ABORT: the copy's packages are not the ones imported (PYTHONPATH={copy}):\n"
+                 f"  rc={res.returncode} stdout={res.stdout!r}\n  stderr={res.stderr[-2000:]!r}\n"
+                 "fix the import isolation before trusting any mutant result")
+    print(f"sanity: ssf_taichi -> {paths[0]}\n        scenes     -> {paths[1]}", flush=True)
+
+
+def test_args(copy: Path, first: tuple = ()) -> list[str]:
+    """Every test file of the copy, the physics-heavy ones first. The files are listed one by
+    one: pytest (>= 8) folds overlapping arguments such as `a.py tests/` into the directory and
+    would lose the order."""
+    found = sorted({p.relative_to(copy).as_posix() for pat in ("test_*.py", "*_test.py")
+                    for p in (copy / "tests").rglob(pat)})
+    lead = [f for f in dict.fromkeys(tuple(first) + FAST_TESTS) if f in found]
+    return lead + [f for f in found if f not in lead]
+
+
+# ------------------------------------------------------------------ snippets
+
+def check_snippet(root: Path, m: Mutant) -> str | None:
+    """None if the mutant can be applied to the tree at `root`, else why not."""
+    path = root / m.file
+    if not path.exists():
+        return f"missing file {m.file}"
+    text = path.read_text()
+    n = text.count(m.original)
+    if n != 1:
+        return (f"original snippet found {n} times in {m.file} (must be exactly once): "
+                f"{m.original!r}")
+    if m.original == m.mutated:
+        return "mutated snippet equals the original"
+    new = text.replace(m.original, m.mutated)
+    try:
+        compile(new, str(path), "exec")
+    except SyntaxError as e:
+        return f"mutated {m.file} does not compile: {e}"
+    return None
+
+
+def apply_mutant(root: Path, m: Mutant) -> None:
+    path = root / m.file
+    text = path.read_text()
+    assert text.count(m.original) == 1, m.id
+    path.write_text(text.replace(m.original, m.mutated))
+
+
+# ------------------------------------------------------------------ running the suite
+
+_FAIL_RE = re.compile(r"^(FAILED|ERROR) (\S+(?:\[[^\]]*\])?)(?: - (.*))?$")
+
+
+def _first_failure(out: str) -> tuple[str, str]:
+    """(first failing test id, its message) from pytest's short summary; the message falls back
+    to the first `E ` line of the report."""
+    test = msg = ""
+    for line in out.splitlines():
+        mt = _FAIL_RE.match(line.strip())
+        if mt:
+            test, msg = mt.group(2), (mt.group(3) or "").strip()
+            break
+    if test and (not msg or msg.endswith("...")):
+        for line in out.splitlines():
+            if line.startswith("E ") and line[1:].strip():
+                msg = line[1:].strip()
+                break
+    return test, msg
+
+
+_procs: set = set()
+_procs_lock = threading.Lock()
+
+
+def run_suite(copy: Path, python: str, env: dict, args: list[str], timeout: float,
+              log: Path) -> dict:
+    cmd = [python, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *args]
+    t0 = time.monotonic()
+    with open(log, "w") as fh:
+        fh.write("$ " + " ".join(cmd) + f"\n(cwd {copy})\n")
+        fh.flush()
+        proc = subprocess.Popen(cmd, cwd=copy, env=env, stdout=fh, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        with _procs_lock:
+            _procs.add(proc)
+        timed_out = False
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            timed_out = True
+            _kill(proc)
+            rc = proc.wait()
+        finally:
+            with _procs_lock:
+                _procs.discard(proc)
+    secs = time.monotonic() - t0
+    out = log.read_text(errors="replace")
+    test, msg = _first_failure(out)
+    if timed_out:
+        status = "timeout"
+    elif rc == 0:
+        status = "survived"
+    elif rc == 1:
+        status = "killed"
+    elif rc < 0:
+        status = "killed"
+        msg = f"crash: test process killed by signal {-rc}" + (f"; {msg}" if msg else "")
+    else:
+        status = "error"
+        msg = f"pytest exit {rc} (collection/usage error)" + (f"; {msg}" if msg else "")
+    tail = out.strip().splitlines()[-1] if out.strip() else ""
+    return dict(status=status, rc=rc, test=test, message=msg[:300], seconds=round(secs, 1),
+                last_line=tail[:300], log=str(log))
+
+
+def _kill(proc) -> None:
+    """End the process group this script started for one suite run (only that group)."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+
+
+# ------------------------------------------------------------------ main
+
+def _table(rows: list[dict]) -> str:
+    w_id = max([len("id")] + [len(r["id"]) for r in rows])
+    w_file = max([len("file")] + [len(r["file"]) for r in rows])
+    head = f"{'id':<{w_id}}  {'file':<{w_file}}  {'status':<8}  {'seconds':>7}  killing test"
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        what = r.get("test") or r.get("message") or ""
+        if r["status"] == "killed" and r.get("message", "").startswith("crash"):
+            what = r["message"] + (f" ({r['test']})" if r.get("test") else "")
+        if r["status"] in ("error", "timeout", "survived") and not r.get("test"):
+            what = r.get("message", "")
+        secs = f"{r['seconds']:.0f}" if r.get("seconds") is not None else "-"
+        lines.append(f"{r['id']:<{w_id}}  {r['file']:<{w_file}}  {r['status']:<8}  {secs:>7}  {what}")
+    return "\n".join(lines)
+
+
+def _git_head() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True,
+                              text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
+                               capture_output=True, text=True).stdout.strip()
+        return head + (" (+ uncommitted changes)" if dirty else "")
+    except OSError:
+        return "?"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", nargs="+", metavar="ID", help="run only these mutants")
+    ap.add_argument("--list", action="store_true", help="print the table (and snippet check), run nothing")
+    ap.add_argument("--jobs", type=int, default=1, help="mutants run in parallel (default 1)")
+    ap.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S,
+                    help=f"seconds per suite run (default {DEFAULT_TIMEOUT_S})")
+    ap.add_argument("--keep", action="store_true", help="keep the temporary copies and logs")
+    ap.add_argument("--json", metavar="OUT", help="write the results as JSON")
+    ap.add_argument("--skip-baseline", action="store_true",
+                    help="do not run the unmutated suite first (only allowed with --only)")
+    ap.add_argument("--retries", type=int, default=0,
+                    help="re-snapshot and retry a failing baseline this many times")
+    ap.add_argument("--retry-wait", type=float, default=300.0, help="seconds between retries")
+    ap.add_argument("--ti-cache", metavar="DIR",
+                    default=str(Path.home() / ".cache" / "ssf_taichi_mutation" / "ticache"),
+                    help="Taichi offline kernel cache shared by the runs of this check")
+    a = ap.parse_args(argv)
+
+    ids = [m.id for m in MUTANTS]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        sys.exit(f"ABORT: duplicate mutant ids {dup}")
+    selected = list(MUTANTS)
+    if a.only:
+        unknown = [i for i in a.only if i not in ids]
+        if unknown:
+            sys.exit(f"ABORT: unknown mutant ids {unknown}; see --list")
+        selected = [m for m in MUTANTS if m.id in a.only]
+    if a.skip_baseline and not a.only:
+        sys.exit("ABORT: --skip-baseline is only allowed together with --only")
+
+    if a.list:
+        bad = 0
+        for m in selected:
+            why = check_snippet(ROOT, m)
+            bad += why is not None
+            print(f"{m.id:<42} {m.file:<30} {'ok' if why is None else 'SNIPPET ERROR'}\n"
+                  f"    breaks: {m.breaks}" + (f"\n    !! {why}" if why else ""))
+        print(f"{len(selected)} mutants, {bad} snippet errors")
+        return 1 if bad else 0
+
+    t_start = time.monotonic()
+    python = venv_python()
+    work = Path(tempfile.mkdtemp(prefix="ssf_mutation_"))
+    logs = work / "logs"
+    logs.mkdir()
+    ticache = Path(a.ti_cache)
+    ticache.mkdir(parents=True, exist_ok=True)
+    print(f"mutation check: {len(selected)} mutants, jobs {a.jobs}, timeout {a.timeout:.0f} s, "
+          f"work dir {work}\nrepository {ROOT} at {_git_head()}\npython {python}", flush=True)
+    results: list[dict] = []
+    baseline = None
+    code = 2
+    try:
+        # snapshot (re-taken on a baseline retry) and baseline
+        for attempt in range(a.retries + 1):
+            snap = work / f"snapshot{attempt}"
+            copy_tree(ROOT, snap)
+            if a.skip_baseline:
+                break
+            bdir = copy_tree(snap, work / f"baseline{attempt}")
+            env = suite_env(bdir, ticache)
+            sanity_check(bdir, python, env)
+            print("baseline: running the unmutated suite ...", flush=True)
+            baseline = run_suite(bdir, python, env, test_args(bdir), a.timeout,
+                                 logs / f"baseline{attempt}.log")
+            baseline["status"] = "passed" if baseline["rc"] == 0 else "failed"
+            print(f"baseline: {baseline['status']} in {baseline['seconds']:.0f} s "
+                  f"({baseline['last_line']})", flush=True)
+            if not a.keep:
+                shutil.rmtree(bdir, ignore_errors=True)
+            if baseline["rc"] == 0:
+                break
+            print(f"baseline FAILED: {baseline['test'] or baseline['message']} (log {baseline['log']})",
+                  flush=True)
+            if attempt < a.retries:
+                print(f"retrying with a fresh snapshot in {a.retry_wait:.0f} s "
+                      "(a colleague may be in the middle of an edit)", flush=True)
+                time.sleep(a.retry_wait)
+        else:
+            print("ABORT: the unmutated suite does not pass; the mutation check needs a green "
+                  "baseline", flush=True)
+            return 2
+        if a.skip_baseline:
+            env = suite_env(snap, ticache)
+            sanity_check(snap, python, env)
+
+        # snippet checks against the snapshot (loud: counted as errors)
+        runnable = []
+        for m in selected:
+            why = check_snippet(snap, m)
+            if why is None:
+                runnable.append(m)
+            else:
+                print(f"SNIPPET ERROR {m.id}: {why}", flush=True)
+                results.append(dict(id=m.id, file=m.file, status="error", rc=None, test="",
+                                    message=f"snippet: {why}", seconds=None, breaks=m.breaks))
+
+        done = [0]
+        lock = threading.Lock()
+
+        def one(m: Mutant) -> dict:
+            cdir = copy_tree(snap, work / f"m_{m.id}")
+            try:
+                apply_mutant(cdir, m)
+                r = run_suite(cdir, python, suite_env(cdir, ticache),
+                              test_args(cdir, FIRST_TESTS.get(m.file, ())), a.timeout,
+                              logs / f"{m.id}.log")
+            finally:
+                if not a.keep:
+                    shutil.rmtree(cdir, ignore_errors=True)
+            r.update(id=m.id, file=m.file, breaks=m.breaks)
+            with lock:
+                done[0] += 1
+                print(f"[{done[0]}/{len(runnable)}] {m.id}: {r['status']} in {r['seconds']:.0f} s"
+                      f"  {r['test'] or r['message'] or r['last_line']}", flush=True)
+            return r
+
+        with ThreadPoolExecutor(max_workers=max(1, a.jobs)) as pool:
+            futs = [pool.submit(one, m) for m in runnable]
+            for fut in as_completed(futs):
+                results.append(fut.result())
+        order = {m.id: k for k, m in enumerate(MUTANTS)}
+        results.sort(key=lambda r: order[r["id"]])
+
+        counts = {s: sum(r["status"] == s for r in results)
+                  for s in ("killed", "survived", "error", "timeout")}
+        wall = time.monotonic() - t_start
+        print("\n" + _table(results))
+        survivors = [r for r in results if r["status"] != "killed"]
+        for r in survivors:
+            print(f"\n{r['status'].upper()}: {r['id']} ({r['file']}): {r['breaks']}"
+                  + (f"\n    {r['message']}" if r.get("message") else ""))
+        summary = (f"mutants: {counts['killed']} killed, {counts['survived']} survived, "
+                   f"{counts['error']} errors, {counts['timeout']} timeouts of {len(results)}")
+        print(f"\n{summary}\nwall time {wall / 60:.1f} min"
+              + (f"; logs in {logs}" if a.keep else ""), flush=True)
+        code = 0 if counts["killed"] == len(results) else 1
+        if a.json:
+            Path(a.json).write_text(json.dumps(dict(
+                repository=str(ROOT), revision=_git_head(), python=python, jobs=a.jobs,
+                timeout_s=a.timeout, baseline=baseline, mutants=results, counts=counts,
+                summary=summary, wall_s=round(wall, 1), exit_status=code), indent=1))
+        return code
+    except KeyboardInterrupt:
+        with _procs_lock:
+            for p in list(_procs):
+                _kill(p)
+        print("interrupted", flush=True)
+        return 130
+    finally:
+        if not a.keep:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
