@@ -195,3 +195,51 @@ def test_user_dt_above_a_module_limit_is_refused():
     with pytest.raises(SSFInputError, match="physics module"):
         Simulation(model, dt=1e-5)
     assert Simulation(model).dt <= 0.5e-6
+
+
+@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+def test_head_on_approach_is_caught_by_the_skin_criterion(kernel):
+    """Two grains start with a surface gap of 1.5 skins, outside each other's list, and fly at
+    each other (no gravity): the list must be rebuilt before they touch (each may move at most
+    skin / 2 between builds), so the collision is the same as with a list rebuilt every step
+    (skin 0), to round-off. A criterion of a full skin would let them overlap unseen."""
+    from ssf_taichi.engine import Simulation
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    skin = 0.15 * D
+    gap = 1.5 * skin
+    b.add_grains([[0.0, 0.0], [D + gap, 0.0]], v=[[0.05, 0.0], [-0.05, 0.0]])
+    model = b.finalize((-0.02, -0.02), (0.03, 0.02))
+    ref = Simulation(model, kernel=kernel, skin=0.0)
+    sim = Simulation(model, kernel=kernel, skin=skin)
+    n = int(round(0.03 / ref.dt))                     # through the whole collision
+    ref.advance(n)
+    sim.advance(n)
+    a, c = ref.state(), sim.state()
+    assert a["v"][0, 0] < 0 < a["v"][1, 0]            # they bounced
+    np.testing.assert_allclose(c["x"], a["x"], rtol=0, atol=1e-15)
+    np.testing.assert_allclose(c["v"], a["v"], rtol=0, atol=1e-14)
+
+
+def test_per_contact_viscous_coefficient_at_tiny_rates():
+    """Grains of different masses use the per-contact viscous coefficient
+    gamma (1 - e^-x) / x (contact.viscous_coefficient); at x ~ 1e-7 the code's series branch
+    must agree with the exact value to 1e-10 (a sign slip in the series shows at 1e-7)."""
+    import math
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.material import BED_FACTOR
+    gamma = 1e-6                                         # kg/s: tiny rate, x ~ 3e-7
+    mat = WHEAT.with_(gamma_pw=gamma, mu_pw=10.0, tangential_integrator="exponential",
+                      velocity_estimate="lagged")
+    masses = [mat.mass, 2 * mat.mass]
+    x = np.array([[0.0, mat.radius * 0.999], [4 * D, mat.radius * 0.999]])
+    b = ModelBuilder(2, mat, gravity=0.0)
+    b.add_grains(x, v=[[1e-3, 0.0], [1e-3, 0.0]], mass=masses)
+    b.add_wall(Plane((0.0, 0.0), (0.0, 1.0), name="floor"))
+    sim = Simulation(b.finalize((-0.02, -0.01), (0.05, 0.02)))
+    assert not sim.uniform_mass
+    f = sim.compute_forces()["f"]
+    for k, m in enumerate(masses):
+        xk = BED_FACTOR[False] * gamma / m * sim.dt
+        assert 1e-8 < xk < 1e-6
+        g_eff = gamma * -math.expm1(-xk) / xk
+        assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10)
