@@ -242,4 +242,4 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
         xk = BED_FACTOR[False] * gamma / m * sim.dt
         assert 1e-8 < xk < 1e-6
         g_eff = gamma * -math.expm1(-xk) / xk
-        assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10)
+        assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10, abs=0.0)

@@ -62,6 +62,16 @@ def test_absorption_above_threshold_fills_pores_then_runs_at_k_abs():
     assert va[0] == pytest.approx(2.001) and vf[0] == 0.0
 
 
+def test_absorption_rate_is_per_second_not_per_step():
+    """Above V_abs0 a grain absorbs at k_abs (m^3/s): one step of dt_w = 0.25 s absorbs
+    k_abs x 0.25 s, a quarter of what a 1 s step does (Eq. 5.5b is a rate)."""
+    k = 2e-12                                   # m^3/s = 0.002 uL/s
+    va, vf, w = one_step(row(1), [2.0], [3.0], k_abs=k, dt_w_s=0.25)
+    assert w.interval_s == 0.25
+    assert va[0] == pytest.approx(2.0 + 0.002 * 0.25, rel=1e-12)
+    assert vf[0] == pytest.approx(3.0 - 0.002 * 0.25, rel=1e-12)
+
+
 # ------------------------------------------------------------------ FILL and sharing
 
 def test_fill_then_equal_share():
