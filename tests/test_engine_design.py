@@ -209,11 +209,13 @@ def test_head_on_approach_is_caught_by_the_skin_criterion(kernel):
     gap = 1.5 * skin
     b.add_grains([[0.0, 0.0], [D + gap, 0.0]], v=[[0.05, 0.0], [-0.05, 0.0]])
     model = b.finalize((-0.02, -0.02), (0.03, 0.02))
-    ref = Simulation(model, kernel=kernel, skin=0.0)
-    sim = Simulation(model, kernel=kernel, skin=skin)
+    # no guard checks during the run: a check rebuilds the list too and would hide a late rebuild
+    ref = Simulation(model, kernel=kernel, skin=0.0, check_every=10 ** 9)
+    sim = Simulation(model, kernel=kernel, skin=skin, check_every=10 ** 9)
     n = int(round(0.03 / ref.dt))                     # through the whole collision
-    ref.advance(n)
-    sim.advance(n)
+    ref.advance(n, check=False)
+    sim.advance(n, check=False)
+    assert sim.nl.builds[None] >= 2
     a, c = ref.state(), sim.state()
     assert a["v"][0, 0] < 0 < a["v"][1, 0]            # they bounced
     np.testing.assert_allclose(c["x"], a["x"], rtol=0, atol=1e-15)
