@@ -42,9 +42,12 @@ from .schedule import EverySeconds, EverySteps, Schedule
 from .state import State
 
 KERNELS = ("serial", "parallel")
-#: on a multi-core CPU the parallel kernel is the default from this many grains (below it one
-#: serial launch for many steps beats a parallel launch per step; benchmarks/dem_throughput.py)
-PARALLEL_ABOVE = 20000
+#: on a multi-core CPU the parallel kernel would be the default from this many grains; on the
+#: 2-core reference machine the serial kernel was faster at every size measured (1137 to 1e6
+#: grains, benchmarks/dem_throughput.py: 36k grains 2.2e7 against 1.9e7 grain-steps/s; each
+#: parallel loop costs a thread-pool round trip of ~70 us with 2 threads), so the CPU default is
+#: serial at any size; GPUs run the parallel kernel
+PARALLEL_ABOVE = 10 ** 12
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
@@ -129,8 +132,8 @@ class Simulation:
         self._gamma_dt = None
         cap = neighbour_capacity or CAP_PAIRS[d]
         self.nl = VerletList(s, self.grid, self.skin, cap, CAP_GEOMETRY[d] if self.ng else 1,
-                             reverse=not self.serial)
-        self.terms = [PairContacts(gather=not self.serial)]
+                             reverse=kernel == "parallel")
+        self.terms = [PairContacts(gather=kernel == "parallel")]
         if self.ng:
             self.terms.append(GeometryContacts(normal_only=bool(model.info.get("geometry_normal_only"))))
         if model.walls:
@@ -249,9 +252,18 @@ class Simulation:
     def _step_body(self, t, dt):
         if ti.static(self.ng > 0):
             self._move_geometry(t, dt)
-        self.nl.build(not self.serial)
+        if ti.static(self.serial):
+            self.nl.build(False)   # runs only when flagged (empty loops otherwise)
         self._forces(t, dt)
         self.integrator.update(dt)
+
+    @ti.kernel
+    def _rebuild_kernel(self, t: ti.f64, dt: ti.f64):
+        """Parallel kernels: the list rebuild as its own launch, only when flagged (each parallel
+        loop costs a thread-pool round trip even when empty: ~70 us with 2 threads here)."""
+        if ti.static(self.ng > 0):
+            self._move_geometry(t, dt)
+        self.nl.build(True)
 
     @ti.kernel
     def _step_parallel(self, t: ti.f64, dt: ti.f64):

@@ -182,7 +182,7 @@ class PairContacts(_ContactTerm):
     """Grain-grain contacts along the half Verlet list (mu_pp, gamma_pp)."""
     name = "pairs"
 
-    def __init__(self, gather: bool):
+    def __init__(self, gather: bool = False):
         self.gather = bool(gather)
 
     def bind(self, sim):
@@ -203,36 +203,44 @@ class PairContacts(_ContactTerm):
         return self.with_body(i, j, dt, 0, False)
 
     @ti.func
-    def apply(self, t, dt):
+    def grain(self, i, dt):
+        """All pairs (i, j > i) of grain i's list: force and torque on i, reactions stored into
+        j directly (or the pair forces kept for the gather)."""
         s = self.s
         nl = self.nl
-        for i in range(s.n):
-            fi = ti.zero(s.f[i])
-            tqi = ti.Vector.zero(s.real, s.spin_n)
-            ri = s.radius[i]
-            ov = 0.0
-            for k in range(nl.n_nbr[i]):
-                p = i * nl.cap + k
-                j = nl.nbr[p]
-                hit, fc, tn, ovk, _v, _h = self.pair(i, j, dt)
-                fi += fc
-                if ti.static(s.rotation):
-                    tqi -= ri * tn
-                if ti.static(self.gather):
-                    self.pf[p] = fc
-                    if ti.static(s.rotation):
-                        self.ptn[p] = tn
-                elif hit:
-                    s.f[j] -= fc
-                    if ti.static(s.rotation):
-                        s.tq[j] -= s.radius[j] * tn
-                ov = ti.max(ov, ovk)
-            s.f[i] += fi
+        fi = ti.zero(s.f[i])
+        tqi = ti.Vector.zero(s.real, s.spin_n)
+        ri = s.radius[i]
+        ov = 0.0
+        for k in range(nl.n_nbr[i]):
+            p = i * nl.cap + k
+            j = nl.nbr[p]
+            hit, fc, tn, ovk, _v, _h = self.pair(i, j, dt)
+            fi += fc
             if ti.static(s.rotation):
-                s.tq[i] += tqi
-            if ti.static(self.track_overlap):
-                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+                tqi -= ri * tn
+            if ti.static(self.gather):
+                self.pf[p] = fc
+                if ti.static(s.rotation):
+                    self.ptn[p] = tn
+            elif hit:
+                s.f[j] -= fc
+                if ti.static(s.rotation):
+                    s.tq[j] -= s.radius[j] * tn
+            ov = ti.max(ov, ovk)
+        s.f[i] += fi
+        if ti.static(s.rotation):
+            s.tq[i] += tqi
+        if ti.static(self.track_overlap):
+            s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    @ti.func
+    def apply(self, t, dt):
+        s = self.s
+        for i in range(s.n):
+            self.grain(i, dt)
         if ti.static(self.gather):
+            nl = self.nl
             for j in range(s.n):
                 fj = ti.zero(s.f[j])
                 tqj = ti.Vector.zero(s.real, s.spin_n)

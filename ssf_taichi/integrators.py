@@ -61,6 +61,8 @@ class LeapFrog:
             sim.step_count += n
         else:
             for _ in range(n):
+                if sim.nl.rebuild[None]:
+                    sim._rebuild_kernel(sim.t, sim.dt)
                 sim._step_parallel(sim.t, sim.dt)
                 sim.step_count += 1
 

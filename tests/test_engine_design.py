@@ -57,9 +57,10 @@ def test_kernels_are_deterministic(bed, kernel):
         np.testing.assert_array_equal(a[k], b[k])
 
 
-def test_serial_and_parallel_kernels_agree(bed):
+@pytest.mark.parametrize("kernel", ["parallel"])
+def test_serial_and_parallel_kernels_agree(bed, kernel):
     a, _ = _run(bed, "serial", 200)
-    b, _ = _run(bed, "parallel", 200)
+    b, _ = _run(bed, kernel, 200)
     scale = np.abs(a["v"]).max()
     assert np.abs(a["v"] - b["v"]).max() < 1e-9 * scale
     assert np.abs(a["x"] - b["x"]).max() < 1e-12
