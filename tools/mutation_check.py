@@ -37,11 +37,11 @@ How to run
   Exit status 0 only if every mutant was killed and every snippet was found exactly once.
 
 How long it takes
-  Measured (83 mutants, --jobs 1, 2 shared CPU cores, Taichi CPU backend): 31 min in all. The
-  baseline is one full fast-suite run (2.5 min with a warm kernel cache, 6 min cold); a killed
-  mutant costs its Taichi compilation plus the tests up to the first failure, 3-70 s (median
-  7 s: the physics-heavy test files run first, the tests of the mutated module before them); a
-  survivor costs a full suite run (2-4 min). Expect longer on a loaded machine.
+  Measured (83 mutants, --jobs 1, 2 CPU cores shared with other work, Taichi CPU backend): 31
+  and 39 min in all. The baseline is one full fast-suite run (2.5-4 min with a warm kernel
+  cache, 6-8 min cold or loaded); a killed mutant costs its Taichi compilation plus the tests up
+  to the first failure, 3-70 s (median 6 s: the physics-heavy test files run first, the tests of
+  the mutated module before them); a survivor costs a full suite run (2-5 min).
 
 Policy
   Run this check, and keep it green (every mutant killed), before closing any change to the
@@ -77,13 +77,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: physics-heavy, fast test files: run first so that most mutants die early
 FAST_TESTS = ("tests/test_forces_motion.py", "tests/test_contact.py", "tests/test_walls.py",
-              "tests/test_grid.py", "tests/test_heat.py", "tests/test_water.py")
+              "tests/test_grid.py", "tests/test_heat.py", "tests/test_water.py",
+              "tests/test_engine_design.py")
 #: test files run before FAST_TESTS for a mutant of a given source file (only a speed-up)
 FIRST_TESTS = {
     "ssf_taichi/modules/heat.py": ("tests/test_heat.py",),
     "ssf_taichi/modules/water.py": ("tests/test_water.py",),
     "ssf_taichi/modules/spray.py": ("tests/test_water.py",),
-    "ssf_taichi/neighbours.py": ("tests/test_grid.py",),
+    "ssf_taichi/neighbours.py": ("tests/test_engine_design.py", "tests/test_grid.py"),
 }
 DEFAULT_TIMEOUT_S = 900
 #: top-level entries of the repository that are not copied
