@@ -73,7 +73,7 @@ class Simulation:
                  kernel: str | None = None, integrator=None, check_every: int = 200,
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,
                  skin: float | None = None, neighbour_capacity: int | None = None,
-                 track_overlap: bool = True, fused: bool | None = None, half_pairs=None):
+                 track_overlap: bool = True):
         self.model = model
         mat = model.material
         self.material = mat
@@ -94,8 +94,6 @@ class Simulation:
         self.rotation = bool(mat.rotation)
         self.spin_n = 1 if d == 2 else 3
         arch = runtime.current()["arch"]
-        if kernel is None and fused is not None:  # older keyword
-            kernel = "serial" if fused else "parallel"
         if kernel is None:
             threads = runtime.current().get("threads") or 1
             kernel = ("parallel" if arch != "cpu" or (threads > 1 and self.n >= PARALLEL_ABOVE)
@@ -104,7 +102,6 @@ class Simulation:
             raise SSFInputError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
         self.kernel = kernel
         self.serial = kernel == "serial"
-        self.fused = self.serial
         self.check_every = int(check_every)
         self.overlap_limit = float(overlap_limit)
         self.real = real = runtime.real()
@@ -258,11 +255,13 @@ class Simulation:
         self.integrator.update(dt)
 
     @ti.kernel
-    def _rebuild_kernel(self, t: ti.f64, dt: ti.f64):
-        """Parallel kernels: the list rebuild as its own launch, only when flagged (each parallel
-        loop costs a thread-pool round trip even when empty: ~70 us with 2 threads here)."""
+    def _rebuild_kernel(self, t: ti.f64, dt: ti.f64, geometry: ti.i32):
+        """Geometry to time t (if `geometry`) and the list rebuilt if flagged, in its own launch:
+        for the parallel kernel (only when flagged: each parallel loop costs a thread-pool
+        round trip even when empty, ~70 us with 2 threads here) and for `refresh`."""
         if ti.static(self.ng > 0):
-            self._move_geometry(t, dt)
+            if geometry:
+                self._move_geometry(t, dt)
         self.nl.build(True)
 
     @ti.kernel
@@ -274,14 +273,6 @@ class Simulation:
         ti.loop_config(serialize=True)
         for k in range(n_steps):
             self._step_body(t0 + k * dt, dt)
-
-    @ti.kernel
-    def _refresh_kernel(self, t: ti.f64, dt: ti.f64, geometry: ti.i32):
-        if ti.static(self.ng > 0):
-            if geometry:
-                self._move_geometry(t, dt)
-        self.nl.rebuild[None] = 1
-        self.nl.build(True)
 
     @ti.kernel
     def _forces_kernel(self, t: ti.f64, dt: ti.f64):
@@ -343,7 +334,8 @@ class Simulation:
         key = self.integrator.contacts_key()
         if key is not None and key == getattr(self, "_refreshed_key", None):
             return
-        self._refresh_kernel(self.t, self.dem_dt if self.frozen else self.dt,
+        self.nl.invalidate()
+        self._rebuild_kernel(self.t, self.dem_dt if self.frozen else self.dt,
                              int(self.integrator.moves_geometry))
         self._refreshed_key = key
 

@@ -62,7 +62,7 @@ class LeapFrog:
         else:
             for _ in range(n):
                 if sim.nl.rebuild[None]:
-                    sim._rebuild_kernel(sim.t, sim.dt)
+                    sim._rebuild_kernel(sim.t, sim.dt, 1)
                 sim._step_parallel(sim.t, sim.dt)
                 sim.step_count += 1
 

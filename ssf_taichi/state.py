@@ -117,11 +117,7 @@ class State:
 
 
 def _field_bytes(fld) -> int:
+    """Bytes of a scalar, vector or matrix field."""
     import math
-    n = math.prod(fld.shape)
-    comps = 1
-    if hasattr(fld, "n"):
-        comps = fld.n * (fld.m if getattr(fld, "m", 1) else 1)
-    dt = fld.dtype
-    size = 8 if dt in (ti.f64, ti.i64) else 4
-    return n * comps * size
+    comps = getattr(fld, "n", 1) * getattr(fld, "m", 1)
+    return math.prod(fld.shape) * comps * (8 if fld.dtype in (ti.f64, ti.i64) else 4)

@@ -55,7 +55,6 @@ def frozen_bed(x, modules, walls=(), radius=None, pad: float = 0.02, time_step_s
 def FrozenSimulation(model, dt: float | None = None, unsafe: bool = False,
                      time_step_s: float = 1e-3, **kw) -> Simulation:
     """A Simulation whose grains never move (integrators.FrozenBed)."""
-    kw.pop("fused", None)
     kw.pop("kernel", None)
     return Simulation(model, integrator=FrozenBed(time_step_s), kernel="parallel", **kw)
 
@@ -155,7 +154,6 @@ class TrajectoryRecorder(PhysicsModule):
 def ReplaySimulation(model, trajectory: "Trajectory", loop: bool = False,
                      loop_start_s: float | None = None, time_step_s: float = 1e-3, **kw) -> Simulation:
     """A Simulation whose positions follow a stored trajectory (integrators.Replay)."""
-    kw.pop("fused", None)
     kw.pop("kernel", None)
     kw.pop("dt", None)
     kw.pop("unsafe", None)

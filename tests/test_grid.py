@@ -198,7 +198,7 @@ def test_contact_set_pairs_equal_brute_force(dim):
     want = _brute_pairs(x, CUTOFF)
     assert len(want) > len(x)          # a dense case: more pairs than grains
     assert got == want, (len(got - want), len(want - got))
-    assert sim.fused
+    assert sim.kernel == "serial"
     sim.advance(1, check=False)
     want_f = _brute_forces(x, WHEAT.k_n, D)
     np.testing.assert_allclose(sim.f.to_numpy()[:len(x)], want_f, rtol=0,
