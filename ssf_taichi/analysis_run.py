@@ -18,6 +18,9 @@ from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import render, scalar_colors, tag_colors
 
+#: colour of the segments a scene overlays (bonds): near black
+LINE_RGB = (0.1, 0.1, 0.1)
+
 
 class RunAnalysis:
     def __init__(self, setup, sim, writer):
@@ -62,9 +65,10 @@ class RunAnalysis:
         col = self.setup.color
         if col == "tag":
             return tag_colors(st["tag"])
-        mod_name, fld, vmin, vmax = col
-        vals = self.sim.model.module(mod_name).particle_values(self.sim)[fld]
-        return scalar_colors(vals, vmin, vmax)
+        vals = self.sim.model.module(col[0]).particle_values(self.sim)[col[1]]
+        if len(col) == 3:   # categorical: classes index a palette
+            return np.asarray(col[2], float)[np.asarray(vals, int)]
+        return scalar_colors(vals, col[2], col[3])
 
     def render(self):
         st = self.sim.state()
@@ -77,8 +81,13 @@ class RunAnalysis:
                 walls += w.drawables(self.sim.t)
         geom = ((proj(st["geom_x"]), st["geom_radius"])
                 if "geom_x" in st and self.setup.draw_geometry else None)
+        lines = None
+        if self.setup.lines is not None:
+            seg = np.asarray(self.setup.lines(self.sim), float)
+            seg = proj(seg.reshape(-1, seg.shape[-1])).reshape(seg.shape[0], 2, -1) if len(seg) else seg
+            lines = (seg, LINE_RGB)
         return render(self.setup.view, proj(st["x"]), st["radius"], self.colors(st), walls=walls,
-                      geometry=geom)
+                      geometry=geom, lines=lines)
 
     def finish(self) -> dict:
         res = {}

@@ -67,9 +67,10 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
                baffle_height: float = 0.0, n_baffles: int = 4, L: float | None = None,
                incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
                settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
-               init_file: str | None = None, unsafe: bool = False):
+               init_file: str | None = None, unsafe: bool = False, initial: dict | None = None):
     """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
-    positions in the drum frame) replaces the fill-and-settle procedure."""
+    positions in the drum frame) or `initial` (dict x[, v] from our own run, e.g.
+    settle.premix) replaces the fill-and-settle procedure."""
     R = D / 2
     d = material.d_p
     rng = np.random.default_rng(seed)
@@ -88,6 +89,8 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
     if init_file:
         data = fill.load_particle_file(init_file, dim)
         x, radius, v, file_tag = data["x"], data["radius"], data["v"], data["tag"]
+    elif initial is not None:
+        x, v = np.asarray(initial["x"], float), initial.get("v")
     else:
         if dim == 2:
             x0 = fill.hex_in_circle(R, n, d, rng=rng, exclude=(geom, gr))
@@ -108,6 +111,6 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
     b = _builder(dim, material, omega, R, geom, inc, L)
     b.add_grains(x, v=v, radius=radius, tag=tag)
-    b.info["settled"] = not init_file
+    b.info["settled"] = not init_file   # our own settled or premixed bed
     b.info.update(n_geometry=len(geom))
     return b, (lo, hi)

@@ -136,7 +136,7 @@ class Simulation:
         if model.walls:
             self.terms.append(WallContacts(model.walls))
         for m in model.modules:
-            self.terms += list(m.force_terms())
+            self.terms += list(m.force_terms(model))
         self.track_overlap = bool(track_overlap)
         for term in self.terms:
             if hasattr(term, "track_overlap"):

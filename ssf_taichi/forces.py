@@ -11,7 +11,7 @@ Contract: a force term is a `@ti.data_oriented` object with
     diagnostics pass only (never in the step),
   - `dt_limit(material)` (s or None): a bound on the DEM step this term's stiffness imposes.
 The Simulation sums a compile-time list of terms; a physics module adds its own terms through
-`PhysicsModule.force_terms()` without editing the engine.
+`PhysicsModule.force_terms(model)` without editing the engine.
 
 Terms here: `PairContacts` (grain-grain, each pair once along the Verlet list; reactions stored
 directly in serial kernels, gathered through the reverse list in parallel ones, both

@@ -57,6 +57,9 @@ class Param:
             raise SSFInputError(f"scene parameter {self.name} = {value!r} is not allowed; "
                                 f"allowed: {self.allowed()}")
         if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if (self.lo is not None or self.hi is not None) and value != value:
+                raise SSFInputError(f"scene parameter {self.name} = {value} is not a number; "
+                                    f"allowed: {self.allowed()}")
             if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
                 raise SSFInputError(f"scene parameter {self.name} = {value} {self.unit} is out of "
                                     f"range; allowed: {self.allowed()}")
@@ -108,7 +111,9 @@ class Setup:
     {'entropy': {'cell_size': 0.02, 'slices': None}, 'axial': {'length': 0.2, ...}}.
     results: scene-level results known before running (top-area/volume ratio, Froude).
     parameters_si: the parameters in SI with units, for summary.json.
-    color: 'tag' or (module, field, vmin, vmax) for scalar colouring.
+    color: 'tag', (module, field, vmin, vmax) for scalar colouring, or (module, field, palette)
+    for a categorical field (integer classes indexing the (K, 3) RGB palette).
+    lines: optional sim -> (M, 2, dim) array of segments (m) drawn over the grains (e.g. bonds).
     """
     model: Any
     view: Any
@@ -124,6 +129,7 @@ class Setup:
     project: Callable | None = None
     overlay: list | None = None
     draw_geometry: bool = True
+    lines: Callable | None = None
     #: optional Simulation class/factory (same arguments as Simulation), e.g.
     #: trajectory.FrozenSimulation for a static bed or ReplaySimulation for post-processing
     simulation: Callable | None = None

@@ -2,8 +2,11 @@
 
 Contract: `settle(model, ...)` runs a Simulation of `model` (walls at rest) until the kinetic
 energy per grain falls below `ke_per_grain_J` (checked every `check_s`) or `max_time_s` passes,
-and returns the settled positions (N, dim) m. Results are cached under `cache_dir` keyed by a
-hash of everything that determines them, so repeated runs and tests reuse a settled bed.
+and returns the settled positions (N, dim) m. `premix(model, duration_s, ...)` runs `model` as
+it is (turning drum, baffles) for `duration_s` and returns the final positions, velocities and
+spins, e.g. the bed a mixing run leaves before bonds form (thesis ch. 6). Results are cached
+under `cache_dir` keyed by a hash of everything that determines them, so repeated runs and
+tests reuse a settled or premixed bed.
 """
 from __future__ import annotations
 
@@ -21,13 +24,18 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("SSF_CACHE", Path.home() / ".cache" / "ssf_taichi" / "beds"))
 
 
-def _key(model, max_time_s, ke_per_grain_J, dt) -> str:
+def _key(model, max_time_s, ke_per_grain_J, dt, kind: str = "settle") -> str:
     h = hashlib.sha256()
     for a in (model.x, model.radius, model.mass, model.geom_ref, model.geom_radius):
         h.update(np.ascontiguousarray(a).tobytes())
+    if kind != "settle":
+        for a in (model.v, model.w, model.geom_motion):
+            h.update(np.ascontiguousarray(a).tobytes())
     meta = dict(walls=[w.describe() for w in model.walls], material=model.material.as_dict(),
                 gravity=model.gravity, t=max_time_s, ke=ke_per_grain_J, dt=dt,
                 precision=runtime.current()["precision"], v=3)
+    if kind != "settle":
+        meta.update(kind=kind, motions=[repr(m) for m in model.motions])
     h.update(json.dumps(meta, sort_keys=True, default=str).encode())
     return h.hexdigest()[:20]
 
@@ -64,6 +72,34 @@ def settle(model, max_time_s: float = 1.0, ke_per_grain_J: float = 1e-9, check_s
     except OSError:
         pass
     return x
+
+
+def premix(model, duration_s: float, dt: float | None = None, cache_dir: Path | None = None,
+           log=print, unsafe: bool = False) -> dict:
+    """Run `model` for `duration_s` s (walls and geometry moving as the model says) and return
+    dict(x, v[, w]) of the grains at the end (m, m/s, rad/s); cached like `settle`."""
+    from .engine import Simulation
+    cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
+    path = cache_dir / f"premix_{_key(model, duration_s, 0.0, dt, kind='premix')}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return {k: z[k] for k in z.files}
+        except Exception:  # a truncated cache file is simply recomputed
+            pass
+    sim = Simulation(model, dt=dt, unsafe=unsafe)
+    sim.run(duration_s)
+    st = sim.state()
+    out = {k: st[k] for k in ("x", "v", "w") if k in st}
+    log(f"premixed {model.n_grains} grains for {sim.t:.3g} s simulated")
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **out)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return out
 
 
 def layer_tags(x: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -113,7 +113,7 @@ def test_module_adds_a_force_term_without_touching_the_engine():
         def __init__(self):
             self.term = ExternalForce()
 
-        def force_terms(self):
+        def force_terms(self, model):
             return [self.term]
 
         def build(self, sim):

@@ -4,6 +4,8 @@ physically sound output.
 Each scene file carries a SMOKE_TEST dict (small overrides and a duration); a scene without
 one fails here, so new scenes cannot skip the smoke test. Physical checks on the state at the
 start and at the end of each run (captured from the run's own analysis object):
+  - (bonds: the energy stored in stretched live bonds counts as contact energy; a breaking bond
+    only loses energy)
   - the grain count of summary.json equals the model's and the state's at start and end; the
     total mass on the device equals the model's; colour tags are unchanged;
   - every grain ends inside its container: centre at least half a radius inside every wall;
@@ -39,6 +41,7 @@ def captured(monkeypatch):
     def grab_start(self, setup, sim, writer):
         init(self, setup, sim, writer)
         cap.update(setup=setup, model=setup.model, start=sim.state(), t0=sim.t)
+        cap["bonds0"] = {m.name: m.bonds() for m in setup.model.modules if m.name == "bonds"}
 
     def grab_end(self):
         sim = self.sim
@@ -67,6 +70,20 @@ def _contact_energy(st, model, t):
     return 0.5 * model.material.k_n * e
 
 
+def _bond_energy(st, bonds, model):
+    """Energy (J) stored in the stretched live bonds (docs/model.md section 7.1): F_t gap^2 / (2
+    gap_m) per bond at 0 < gap <= gap_m. A breaking bond loses its energy (the force drops to
+    zero), so the budget stays an upper bound."""
+    mod = [m for m in model.modules if m.name == "bonds"]
+    if not mod or not len(bonds["i"]):
+        return 0.0
+    gm = mod[0].p.gap_m
+    i, j, live = bonds["i"], bonds["j"], bonds["alive"]
+    gap = np.linalg.norm(st["x"][i] - st["x"][j], axis=1) - st["radius"][i] - st["radius"][j]
+    use = live & (gap > 0) & (gap <= gm)
+    return float(np.sum(bonds["strength"][use] * gap[use] ** 2) / (2 * gm))
+
+
 def _check_physics(summary, cap, rows, settled=True):
     model, st0, st1 = cap["model"], cap["start"], cap["end"]
     n = model.n_grains
@@ -85,8 +102,13 @@ def _check_physics(summary, cap, rows, settled=True):
     drive = model.mass.sum() * ((cap["setup"].omega or 0.0) * radius) ** 2
     ke = rows["kinetic_energy_J"]
     e_el0 = _contact_energy(st0, model, cap["t0"])
+    for b0 in cap.get("bonds0", {}).values():
+        e_el0 += _bond_energy(st0, b0, model)
     e0 = ke[0] + pe(st0) + e_el0
     e1 = ke[-1] + pe(st1) + _contact_energy(st1, model, cap["t"])
+    for m in model.modules:
+        if m.name == "bonds":
+            e1 += _bond_energy(st1, m.bonds(), model)
     slack = 1e-9 * model.mass.sum() * np.abs(g).max() * model.material.d_p
     assert e1 <= e0 + drive + slack, (e0, e1, drive)
     if settled:

@@ -30,6 +30,10 @@ covers an earlier one; baffle ``geometry`` particles are painted after the grain
 Particles with a non-finite position or radius are skipped.  A disc covers the
 pixels whose centres lie inside it, and always the pixel holding its centre.
 
+``lines`` (optional) is ``(segments, rgb)``: segments of shape ``(M, 2, dim)`` (end points, m,
+projected onto x-z like the particles), drawn 1 px wide in colour ``rgb`` (0..1) over the
+particles and under the walls (bonds between grains).
+
 ``walls`` is a sequence of drawables in the x-z plane, drawn on top in black:
 ``('circle', cx, cz, R)`` outline, ``('segment', x0, z0, x1, z1)``,
 ``('rect', x0, z0, x1, z1)`` outline.  Any other kind raises ``ValueError``.
@@ -362,6 +366,23 @@ def _wall_points(view, wall):
     return np.concatenate(xs), np.concatenate(zs)
 
 
+def _paint_lines(img, view, segments, rgb):
+    """Segments (M, 2, dim) m sampled at <= 0.5 px and painted 1 px wide."""
+    seg = np.asarray(segments, float)
+    if not len(seg):
+        return
+    H, W = img.shape[:2]
+    a, b = seg[:, 0, [0, -1]], seg[:, 1, [0, -1]]
+    step = 0.5 / view.px_per_m
+    k = int(np.clip(np.ceil(np.max(np.linalg.norm(b - a, axis=1)) / step), 1, 4096)) + 1
+    t = np.linspace(0.0, 1.0, k)
+    pts = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+    cx, cz = view.to_px(pts[..., 0].ravel(), pts[..., 1].ravel())
+    cols, rows = np.floor(cx).astype(np.int64), np.floor(cz).astype(np.int64)
+    ok = (cols >= 0) & (cols < W) & (rows >= 0) & (rows < H)
+    img[rows[ok], cols[ok]] = _to_u8(rgb)
+
+
 def _paint_walls(img, view, walls):
     """Stamp a WALL_WIDTH_PX square at every sample point of each drawable."""
     H, W = img.shape[:2]
@@ -379,13 +400,14 @@ def _paint_walls(img, view, walls):
 
 # ---------------------------------------------------------------- entry point
 
-def render(view: View, pos, radius, rgb, walls=(), geometry=None) -> np.ndarray:
+def render(view: View, pos, radius, rgb, walls=(), geometry=None, lines=None) -> np.ndarray:
     """Render one snapshot; see the module docstring for conventions.
 
     pos: (N, dim) m.  radius: (N,) m.  rgb: (N, 3) floats 0..1.
     walls: sequence of drawables (x-z plane, m).
     geometry: optional ``(pos (M, dim) m, radius (M,) m)`` of baffle particles,
         drawn dark grey.
+    lines: optional ``(segments (M, 2, dim) m, rgb)`` drawn over the particles.
     Returns uint8 array of shape (H, W, 3).
     """
     pos = np.asarray(pos, float).reshape(-1, view.dim)
@@ -414,6 +436,8 @@ def render(view: View, pos, radius, rgb, walls=(), geometry=None) -> np.ndarray:
             cut = np.abs(dy) < radius
             rc = np.sqrt(radius[cut] ** 2 - dy[cut] ** 2)
             _paint_discs(img, view, pos[cut, 0], pos[cut, 2], rc, rgb[cut])
+    if lines is not None:
+        _paint_lines(img, view, lines[0], lines[1])
     _paint_walls(img, view, walls)
     return img
 

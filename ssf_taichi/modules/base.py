@@ -53,8 +53,9 @@ class PhysicsModule:
         """Memory outside the Simulation's State and shared contact sets (e.g. stored frames)."""
         return 0
 
-    def force_terms(self) -> list:
-        """Force terms (forces.ForceTerm) this module adds to the DEM step (none by default)."""
+    def force_terms(self, model) -> list:
+        """Force terms (forces.ForceTerm) this module adds to the DEM step of a Simulation of
+        `model` (none by default); called once per Simulation, before `build`."""
         return []
 
 
