@@ -22,7 +22,6 @@ import taichi as ti
 
 from ssf_taichi import runtime
 from ssf_taichi.engine import Simulation
-from ssf_taichi.modules.bonds import BondModule, BondParams
 from ssf_taichi.scene import Context, load_scene, resolve_params
 
 
@@ -73,10 +72,10 @@ def main(argv=None):
         rows.append(compare("bonds2d N=1137 (1 rpm, 18.9 mN)", setup.model, a.steps, a.repeats, 2000))
     if "box3d" in a.cases:
         sc = load_scene("box")
-        setup = sc.build(resolve_params(sc, {"n_particles": a.n3d, "settle_time": 0.3, "spacing": 1.01}), ctx)
+        setup = sc.build(resolve_params(sc, {"n_particles": a.n3d, "settle_time": 0.3, "spacing": 1.01,
+                                             "bond_strength": 18.9}), ctx)
         m = setup.model
-        bonded = dataclasses.replace(m, modules=list(m.modules) + [BondModule(BondParams())])
-        rows.append(compare(f"box3d N={m.n_grains} (at rest, 18.9 mN)", bonded, a.steps3d, a.repeats, 50))
+        rows.append(compare(f"box3d N={m.n_grains} (at rest, 18.9 mN)", m, a.steps3d, a.repeats, 50))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(rows, f, indent=1)

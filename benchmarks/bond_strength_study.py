@@ -28,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ssf_taichi.constants import THESIS_N_BONDS_2D as THESIS_BONDS
+
 THESIS_STRENGTHS = (9.4, 18.9, 37.8)
-THESIS_BONDS = 3077
 
 
 def crossing(x, y, level):
@@ -82,8 +83,10 @@ def main(argv=None):
     for s in sorted(set(a.strengths) | set(THESIS_STRENGTHS)):
         seeds = a.seeds if any(abs(s - t) < 1e-9 for t in THESIS_STRENGTHS) else a.seeds[:1]
         cases += [(s, k) for k in seeds]
-    # the bed of each seed is premixed once (cached): run the first strength of every seed first
-    cases.sort(key=lambda c: (c[0] != cases[0][0], c[1], c[0]))
+    # the thesis strengths first (every seed), then the others; each seed's bed is premixed once
+    # (cached) by its first run
+    thesis = lambda s: any(abs(s - t) < 1e-9 for t in THESIS_STRENGTHS)  # noqa: E731
+    cases.sort(key=lambda c: (not thesis(c[0]), c[0], c[1]))
     t_all = time.perf_counter()
     with ThreadPoolExecutor(max(1, a.jobs)) as pool:
         results = list(pool.map(lambda c: (c, run_case(c[0], c[1], a, out)), cases))

@@ -5,7 +5,8 @@ floor up (spacing 1.04 d, small seeded jitter), fall and settle (the settled bed
 are read from `init_file` (CSV or NPZ with x, y[, z], radius and optional vx, vy[, vz]; in 2D
 the second column is the vertical). Walls: floor and four (3D) or two (2D) side planes; no lid:
 the grid box reaches `headroom` above the initial packing, and a grain that leaves it stops the
-run with a clear error.
+run with a clear error. `bond_strength` > 0 bonds the settled bed (hyphal bonds, ch. 6): a 3D
+bonded bed for benchmarks and for a user's own aggregate studies.
 Width 0 picks a square footprint holding about `n_particles` grains in a bed as deep as wide.
 """
 import math
@@ -33,6 +34,8 @@ PARAMS = [
     Param("settle_time", 0.5, "s", "maximum settling time", lo=0.0, hi=20.0),
     Param("rotation", False, "-", "integrate grain spins"),
     Param("spacing", 1.04, "-", "initial lattice spacing / diameter", lo=1.0, hi=3.0),
+    Param("bond_strength", 0.0, "mN", "hyphal bonds (docs/model.md section 7) within 1 mm of mean "
+          "strength this (sd 10 %), created on the settled bed; 0 = no bonds", lo=0.0, hi=1e4),
 ]
 DEFAULT_RUN = {"duration_s": 0.1}
 #: small, fast variant used by the scene smoke test (tests/test_scenes.py)
@@ -96,6 +99,9 @@ def build(p, ctx):
         b.add_wall(w)
     b.add_grains(x, v=v, radius=radius, tag=layer_tags(x) if len(x) else None)
     b.info["settled"] = bool(not p["init_file"] and p["settle"])
+    if p["bond_strength"] > 0:
+        from ssf_taichi.modules.bonds import BondModule, BondParams
+        b.add_module(BondModule(BondParams(mean_strength_N=p["bond_strength"] * 1e-3, seed=ctx.seed)))
     try:
         model = b.finalize(lo, hi)
     except SSFInputError as e:

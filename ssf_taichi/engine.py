@@ -73,6 +73,7 @@ class Simulation:
                  kernel: str | None = None, integrator=None, check_every: int = 200,
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,
                  skin: float | None = None, neighbour_capacity: int | None = None,
+                 geometry_capacity: int | None = None,
                  track_overlap: bool = True):
         self.model = model
         mat = model.material
@@ -128,7 +129,10 @@ class Simulation:
         self.gamma_eff = ti.field(real, 2)
         self._gamma_dt = None
         cap = neighbour_capacity or CAP_PAIRS[d]
-        self.nl = VerletList(s, self.grid, self.skin, cap, CAP_GEOMETRY[d] if self.ng else 1,
+        # geometry list capacity: the argument, else the model's (dense geometry sheets: the
+        # helical blade), else the default
+        gcap = (geometry_capacity or model.info.get("geometry_capacity") or CAP_GEOMETRY[d]) if self.ng else 1
+        self.nl = VerletList(s, self.grid, self.skin, cap, gcap,
                              reverse=kernel == "parallel")
         self.terms = [PairContacts(gather=kernel == "parallel")]
         if self.ng:
@@ -401,7 +405,7 @@ class Simulation:
             raise SimulationError(
                 f"a grain has more neighbours within the skin than neighbour_capacity = "
                 f"{self.nl.cap} (pairs) / {self.nl.gcap} (geometry) allow: particles are crushed "
-                "together, or pass a larger neighbour_capacity", step, t, int(nover))
+                "together, or pass a larger neighbour_capacity / geometry_capacity", step, t, int(nover))
         if self.frozen:
             self.last_diag = dict(step=step, kinetic_energy_J=0.0, max_overlap_rel=0.0,
                                   max_speed_m_s=0.0, tangential_contacts=0, viscous_contacts=0)

@@ -65,6 +65,23 @@ def cubic_in_cylinder(radius: float, length: float, n: int, d: float, spacing: f
     return _jitter(pts, d, rng)
 
 
+def cubic_in_cone(r_min: float, r_max: float, height: float, n: int, d: float, spacing: float = 1.04,
+                  rng=None, exclude=None) -> np.ndarray:
+    """3D simple-cubic lattice inside a cone about the z axis (radius r_min at z = -height/2,
+    r_max at +height/2), clear of the wall by half a lattice spacing, filled from the bottom."""
+    rng = rng or np.random.default_rng(0)
+    s = spacing * d
+    ax = np.arange(-r_max + 0.5 * s, r_max, s)
+    az = np.arange(-height / 2 + 0.5 * s, height / 2 - 0.5 * s + 1e-12, s)
+    X, Y, Z = np.meshgrid(ax, ax, az, indexing="ij")
+    pts = np.stack([X.ravel(), Y.ravel(), Z.ravel()], 1)
+    R = r_min + (r_max - r_min) / height * (pts[:, 2] + height / 2)
+    cos_a = height / np.hypot(height, r_max - r_min)
+    inside = (R - np.hypot(pts[:, 0], pts[:, 1])) * cos_a >= 0.5 * s
+    pts = _lowest(pts[inside], n, f"cone of radii {r_min}..{r_max} m and height {height} m", exclude, 0.5 * s)
+    return _jitter(pts, d, rng)
+
+
 def lattice_in_box(lo, hi, n: int, d: float, spacing: float = 1.04, rng=None) -> np.ndarray:
     """Square (2D) or cubic (3D) lattice in the box lo..hi (m), filled from the floor up."""
     rng = rng or np.random.default_rng(0)

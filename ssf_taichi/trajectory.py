@@ -65,24 +65,33 @@ class Trajectory:
     x: np.ndarray
     radius: np.ndarray
     geom_x: np.ndarray | None = None
+    v: np.ndarray | None = None          # velocities (F, N, dim) m/s, when recorded
+    tag: np.ndarray | None = None        # colour tags (N,)
+    meta: dict | None = None             # JSON-able run facts (omega_rad_s, tracers, ...)
 
     @property
     def interval_s(self) -> float:
         return float(np.median(np.diff(self.times_s))) if len(self.times_s) > 1 else 0.0
 
     def save(self, path) -> Path:
+        import json
         path = Path(path)
-        extra = {} if self.geom_x is None else {"geom_x": self.geom_x}
+        extra = {k: getattr(self, k) for k in ("geom_x", "v", "tag") if getattr(self, k) is not None}
+        if self.meta is not None:
+            extra["meta_json"] = np.asarray(json.dumps(self.meta))
         np.savez_compressed(path, times_s=self.times_s, x=self.x, radius=self.radius, **extra)
         return path
 
     @classmethod
     def load(cls, path) -> "Trajectory":
+        import json
         path = Path(path)
         if not path.exists():
             raise SSFInputError(f"trajectory file {str(path)!r} does not exist")
         d = np.load(path)
-        return cls(d["times_s"], d["x"], d["radius"], d["geom_x"] if "geom_x" in d else None)
+        get = lambda k: d[k] if k in d else None  # noqa: E731
+        meta = json.loads(str(d["meta_json"])) if "meta_json" in d else None
+        return cls(d["times_s"], d["x"], d["radius"], get("geom_x"), get("v"), get("tag"), meta)
 
     def frame_index(self, t: float, loop: bool = False, loop_start_s: float | None = None) -> int:
         """Frame nearest to t; past the end with `loop`, the part from loop_start_s (default
@@ -101,14 +110,20 @@ class Trajectory:
 
 
 class TrajectoryRecorder(PhysicsModule):
+    """Stores grain positions (and, with `velocities`, velocities; with `geometry`, geometry
+    positions) at t = 0 and every `interval_s`, as `dtype` (float32 halves the memory of long
+    mixer runs); `meta` is saved with them."""
     name = "trajectory"
 
-    def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.npz"):
+    def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.npz", velocities: bool = False,
+                 geometry: bool = True, dtype=np.float64, meta: dict | None = None):
         if not interval_s > 0:
             raise SSFInputError(f"trajectory interval must be > 0 s; got {interval_s}")
         self._interval = float(interval_s)
         self.filename = filename
-        self.times, self.frames, self.geom = [], [], []
+        self.velocities, self.geometry, self.dtype = bool(velocities), bool(geometry), dtype
+        self.meta = dict(meta or {})
+        self.times, self.frames, self.geom, self.vel = [], [], [], []
 
     @property
     def interval_s(self) -> float:
@@ -120,12 +135,15 @@ class TrajectoryRecorder(PhysicsModule):
     def _record(self, sim, t):
         xa = sim.x.to_numpy()
         self.times.append(float(t))
-        self.frames.append(xa[:sim.n].copy())
-        if sim.ng:
-            self.geom.append(xa[sim.n:sim.n + sim.ng].copy())
+        self.frames.append(xa[:sim.n].astype(self.dtype))
+        if self.velocities:
+            self.vel.append(sim.v.to_numpy()[:sim.n].astype(self.dtype))
+        if sim.ng and self.geometry:
+            self.geom.append(xa[sim.n:sim.n + sim.ng].astype(self.dtype))
 
     def initialize(self, sim) -> None:
         self.radius = sim.radius.to_numpy()[:sim.n].copy()
+        self.tag = sim.tag.to_numpy()[:sim.n].copy()
         self._record(sim, sim.t)
         self._next = sim.t + self._interval
 
@@ -137,13 +155,14 @@ class TrajectoryRecorder(PhysicsModule):
 
     def trajectory(self) -> Trajectory:
         return Trajectory(np.asarray(self.times), np.asarray(self.frames), self.radius,
-                          np.asarray(self.geom) if self.geom else None)
+                          np.asarray(self.geom) if self.geom else None,
+                          np.asarray(self.vel) if self.vel else None, self.tag, self.meta or None)
 
     def summary(self, sim) -> dict:
         return dict(frames=len(self.times), interval_s=self._interval, file=self.filename)
 
     def nbytes(self) -> int:
-        return sum(f.nbytes for f in self.frames) + sum(g.nbytes for g in self.geom)
+        return sum(a.nbytes for lst in (self.frames, self.geom, self.vel) for a in lst)
 
     extra_nbytes = nbytes
 

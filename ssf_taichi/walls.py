@@ -128,3 +128,56 @@ class DrumMantle:
         return {"type": "drum_mantle", "name": self.name, "radius_m": self.radius,
                 "center_m": self.rotation.center, "axis": _unit(self.rotation.axis),
                 "omega_rad_s": self.rotation.omega}
+
+
+@ti.data_oriented
+class ConeMantle:
+    """Inside of a cone about the z axis (3D): radius r_min at z_c - height/2, r_max at
+    z_c + height/2 (the helical mixer, ch. 4). The gap of a centre at radius rho and height z is
+    the perpendicular distance to the mantle, (R(z) - rho) cos(alpha), alpha the wall angle to
+    the vertical, so the overlap of a grain of diameter sigma is sigma/2 - (R(z) - rho) cos(alpha)
+    (Eq. 4.6); the normal points into the vessel, (-cos(alpha) e_rho, sin(alpha) e_z). Static."""
+
+    def __init__(self, r_min: float, r_max: float, height: float, z_center: float = 0.0,
+                 name: str = "cone"):
+        self.r_min, self.r_max, self.height = float(r_min), float(r_max), float(height)
+        self.z_center = float(z_center)
+        self.slope = (self.r_max - self.r_min) / self.height          # tan(alpha)
+        self.alpha = math.atan(self.slope)
+        self.cos_a, self.sin_a = math.cos(self.alpha), math.sin(self.alpha)
+        self.name = name
+        self.dim = 3
+        self.rotation = None
+
+    def radius_at(self, z):
+        return self.r_min + self.slope * (np.asarray(z, float) - self.z_center + 0.5 * self.height)
+
+    @ti.func
+    def query(self, x, t):
+        rho = ti.sqrt(x[0] * x[0] + x[1] * x[1])
+        R = self.r_min + self.slope * (x[2] - self.z_center + 0.5 * self.height)
+        gap = (R - rho) * self.cos_a
+        n = ti.zero(x)
+        n[2] = self.sin_a
+        if rho > 0:
+            n[0] = -self.cos_a * x[0] / rho
+            n[1] = -self.cos_a * x[1] / rho
+        return gap, n, ti.zero(x)
+
+    def gap_np(self, x, t=0.0):
+        x = np.asarray(x, dtype=float)
+        rho = np.hypot(x[:, 0], x[:, 1])
+        return (self.radius_at(x[:, 2]) - rho) * self.cos_a
+
+    def drawables(self, t=0.0):
+        z0, z1 = self.z_center - 0.5 * self.height, self.z_center + 0.5 * self.height
+        return [("segment", -self.r_min, z0, -self.r_max, z1), ("segment", self.r_min, z0, self.r_max, z1)]
+
+    def bounds(self):
+        return ((-self.r_max, -self.r_max, self.z_center - 0.5 * self.height),
+                (self.r_max, self.r_max, self.z_center + 0.5 * self.height))
+
+    def describe(self):
+        return {"type": "cone_mantle", "name": self.name, "r_min_m": self.r_min, "r_max_m": self.r_max,
+                "height_m": self.height, "z_center_m": self.z_center,
+                "wall_angle_deg": math.degrees(self.alpha)}

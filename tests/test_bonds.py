@@ -76,6 +76,19 @@ def test_force_law_is_linear_in_the_gap_and_the_bond_breaks_for_good(ti_cpu, dim
     assert not mod.bonds()["alive"].any()
 
 
+def test_unequal_grains_measure_the_gap_between_surfaces(ti_cpu):
+    from ssf_taichi.engine import Simulation
+    r0, r1, g = 2.0e-3, 3.0e-3, 4e-4
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    b.add_grains([[0.0, 0.0], [r0 + r1 + g, 0.0]], radius=[r0, r1])
+    mod = B.BondModule(B.BondParams(0.02, 0.0))
+    b.add_module(mod)
+    sim = Simulation(b.finalize((-0.05, -0.05), (0.05, 0.05)))
+    f = sim.compute_forces()["f"]
+    assert f[0, 0] == pytest.approx(0.02 * g / 1e-3, rel=1e-12)
+    assert f[1, 0] == pytest.approx(-0.02 * g / 1e-3, rel=1e-12)
+
+
 def test_overlapping_bonded_pair_feels_only_the_contact_law(ti_cpu):
     sim, mod = _sim([[0.0, 0.0], [D - 1e-4, 0.0]], B.BondParams(0.05, 0.0))
     f = sim.compute_forces()["f"]
@@ -308,6 +321,8 @@ def test_bonds2d_scene_reports_aggregates_and_draws_classes(tmp_path, monkeypatc
                      progress=False, log=lambda s: None)
     b = summ["results"]["bonds"]
     assert b["bonds_created"] >= 60 and b["bonds_alive"] + b["bonds_broken"] == b["bonds_created"]
+    assert b["strength_mean_N"] == pytest.approx(0.5e-3, rel=0.05)          # mN -> N
+    assert b["params"]["gap_m"] == 1e-3 and b["params"]["sd_fraction"] == 0.1  # mm -> m
     rows = np.genfromtxt(tmp_path / "run" / "metrics.csv", delimiter=",", names=True)
     assert rows["bonds_alive"][0] == b["bonds_created"]
     assert np.all(np.diff(rows["bonds_alive"]) <= 0)          # bonds never re-form
@@ -331,3 +346,20 @@ def test_cli_refuses_bad_bond_input_with_status_2(tmp_path, kv, name):
     assert r.returncode == 2, r.stderr
     assert name in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_verify_bond_case_breaking_time_within_a_step(tmp_path):
+    """`verify` case 'bonds' (smoke sweep, dt = t_b/10, /40, /100): every bond breaks, the
+    breaking time is within one step of the analytic time (first order: detected on the step
+    grid; measured 0.0100 at t_b/100) and the exit speed's phase mean is second order."""
+    from ssf_taichi.verify import run_verify
+    rep = run_verify(smoke=True, out_dir=tmp_path, cases=["bonds"], log=lambda s: None)
+    c = rep["cases"]["bonds"]
+    assert c["status"] == "ok", c.get("error")
+    assert c["headline"]["all_broken"]
+    for r in c["data"]["runs"]:
+        n = c["data"]["t_b0_s"] / r["dt_s"]
+        assert 0 < r["err_t_max"] <= (1.05 if n >= 40 else 1.2) / n   # within a step (+ the dynamics at t_b/10)
+        assert 0 < r["err_t_mean"] <= 0.6 / n          # half a step on average: detection at the next step
+    assert 0.8 < c["headline"]["order_t"] < 1.2
+    assert 1.7 < c["data"]["order_v"]["pairwise"][-1] < 2.3

@@ -74,6 +74,20 @@ def test_geometry_grey_and_walls():
         render(V2, [[0.5, 0.5]], [0.1], [RED], walls=[("triangle", 0, 0, 1)])
 
 
+def test_lines_drawn_over_discs_between_their_end_points():
+    """A segment (bond) from (0.205, 0.505) to (0.795, 0.505) m (pixel centres): painted in its colour over the disc it
+    crosses, along row 49, from col 20 to col 79 and nowhere else."""
+    seg = np.array([[[0.205, 0.505], [0.795, 0.505]]])
+    img = render(V2, [[0.5, 0.5]], [0.1], [RED], lines=(seg, GREEN))
+    green = np.all(img == (0, 255, 0), axis=-1)
+    rows, cols = np.nonzero(green)
+    assert set(rows.tolist()) == {49}
+    assert cols.min() == 20 and cols.max() == 79 and len(cols) == 60
+    assert tuple(img[45, 50]) == (255, 0, 0)           # the disc around the line is still red
+    empty = render(V2, [[0.5, 0.5]], [0.1], [RED], lines=(np.zeros((0, 2, 2)), GREEN))
+    assert not np.all(empty == (0, 255, 0), axis=-1).any()
+
+
 def test_particles_off_image_and_tiny_are_safe():
     img = render(V2, [[-5.0, 0.5], [0.5, 0.5], [1.02, 0.5], [np.nan, 0.5]],
                  [0.1, 0.001, 0.05, 0.1], [RED, GREEN, RED, RED])

@@ -78,12 +78,15 @@ ROOT = Path(__file__).resolve().parents[1]
 #: physics-heavy, fast test files: run first so that most mutants die early
 FAST_TESTS = ("tests/test_forces_motion.py", "tests/test_contact.py", "tests/test_walls.py",
               "tests/test_grid.py", "tests/test_heat.py", "tests/test_water.py",
-              "tests/test_engine_design.py")
+              "tests/test_engine_design.py", "tests/test_bonds.py")
 #: test files run before FAST_TESTS for a mutant of a given source file (only a speed-up)
 FIRST_TESTS = {
     "ssf_taichi/modules/heat.py": ("tests/test_heat.py",),
     "ssf_taichi/modules/water.py": ("tests/test_water.py",),
     "ssf_taichi/modules/spray.py": ("tests/test_water.py",),
+    "ssf_taichi/modules/bonds.py": ("tests/test_bonds.py",),
+    "ssf_taichi/analysis/aggregates.py": ("tests/test_bonds.py",),
+    "scenes/bonds2d.py": ("tests/test_bonds.py",),
     "ssf_taichi/neighbours.py": ("tests/test_engine_design.py", "tests/test_grid.py"),
 }
 DEFAULT_TIMEOUT_S = 900
@@ -107,6 +110,7 @@ C, F, W, MO = "ssf_taichi/contact.py", "ssf_taichi/forces.py", "ssf_taichi/walls
 I, E, S = "ssf_taichi/integrators.py", "ssf_taichi/engine.py", "ssf_taichi/state.py"
 MAT, K, NB = "ssf_taichi/material.py", "ssf_taichi/constants.py", "ssf_taichi/neighbours.py"
 H, WA, SP = "ssf_taichi/modules/heat.py", "ssf_taichi/modules/water.py", "ssf_taichi/modules/spray.py"
+BO, AG, SB = "ssf_taichi/modules/bonds.py", "ssf_taichi/analysis/aggregates.py", "scenes/bonds2d.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -491,6 +495,69 @@ MUTANTS: tuple[Mutant, ...] = (
       "use &= pts[:, 1] >= np.median(z)",
       "use &= pts[:, 1] <= np.median(z)",
       "nozzles wet the lower instead of the upper half of the exposed surface"),
+    # ---------------------------------------------------------------- hyphal bonds
+    M("bonds.repulsive", BO,
+      "                    s.f[i] -= fb\n                    if j < n:\n                        s.f[j] += fb",
+      "                    s.f[i] += fb\n                    if j < n:\n                        s.f[j] -= fb",
+      "the bond pushes its grains apart instead of pulling them together"),
+    M("bonds.reaction_sign", BO,
+      "                        s.f[j] += fb",
+      "                        s.f[j] -= fb",
+      "the partner feels the same force as the grain instead of the reaction: momentum not conserved"),
+    M("bonds.constant_force", BO,
+      "fb = (self.strength[k] * gap * inv_gap / dist) * dx",
+      "fb = (self.strength[k] / dist) * dx",
+      "the bond force is F_t at every gap instead of growing linearly from 0 to F_t"),
+    M("bonds.break_at_twice_the_gap", BO,
+      "                if gap > self._gap:",
+      "                if gap > 2 * self._gap:",
+      "bonds break at twice the bond gap"),
+    M("bonds.pulls_in_overlap", BO,
+      "                elif gap > 0:",
+      "                else:",
+      "the bond law also acts when the grains overlap (there only the contact law acts)"),
+    M("bonds.gap_one_radius", BO,
+      "gap = dist - s.radius[i] - s.radius[j]",
+      "gap = dist - 2 * s.radius[i]",
+      "gap from the first grain's radius only (wrong for unequal grains)"),
+    M("bonds.reform", BO,
+      "                    self.alive[k] = 0",
+      "                    self.alive[k] = 1",
+      "a broken bond stays alive: it acts again once the grains come back within the gap"),
+    M("bonds.break_time", BO,
+      "                    self.t_break[k] = t",
+      "                    self.t_break[k] = t + 100 * dt",
+      "breaking time recorded late"),
+    M("bonds.pairs_overlapping_only", BO,
+      "    p = p[gap <= gap_m]",
+      "    p = p[gap <= 0]",
+      "bonds only between overlapping grains instead of every pair within the bond gap"),
+    M("bonds.sd_absolute", BO,
+      "    sd = sd_fraction * mean",
+      "    sd = sd_fraction * mean * mean",
+      "strength sd not a fraction of the mean"),
+    M("bonds.dt_reduced_mass", BO,
+      "        m_eff = material.mass / 2",
+      "        m_eff = material.mass * 2",
+      "the bond time-step limit uses 2 m instead of the reduced mass m/2"),
+    M("bonds.strength_units", SB,
+      "mean_strength_N=p[\"strength\"] * 1e-3",
+      "mean_strength_N=p[\"strength\"] * 1e-2",
+      "scene strength in mN converted to N with a wrong factor"),
+    M("aggregates.small_bound", AG,
+      "np.where(s <= small_max, SMALL, LARGE)",
+      "np.where(s < small_max, SMALL, LARGE)",
+      "an aggregate of 20 grains counted as large (thesis: small is 2-20)"),
+    M("aggregates.directed", AG,
+      "_k, label = connected_components(g, directed=False)",
+      "_k, label = connected_components(g, directed=True, connection=\"strong\")",
+      "bonds treated as one-way edges: strongly connected components leave every grain single"),
+    M("aggregates.small_large_swapped", AG,
+      "return dict(frac_single=float(np.mean(cls == SINGLE)), frac_small=float(np.mean(cls == SMALL)),\n"
+      "                frac_large=float(np.mean(cls == LARGE))",
+      "return dict(frac_single=float(np.mean(cls == SINGLE)), frac_small=float(np.mean(cls == LARGE)),\n"
+      "                frac_large=float(np.mean(cls == SMALL))",
+      "fractions of small and large aggregates swapped"),
 )
 
 

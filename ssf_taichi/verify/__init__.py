@@ -17,6 +17,7 @@ Case families, one file each, registering themselves in `common.CASES`:
   integrator.py  lagged vs predicted damping velocity (accuracy, cost, stability),
   friction.py    tangential viscous friction stability of a touching spinning cluster,
   stiffness.py   settled bed and drum mixing at k_n x1, x4, x16 (full: x64),
+  bonds.py       breaking time of a bond pulled at constant speed against dt,
   modules.py     heat exchange against the heat step and precision; water balance over a long
                  run (each skipped if its module, ssf_taichi.modules.heat / .water, is absent).
 A new case is a function `fn(ctx) -> common.case_result(...)` decorated with
@@ -33,7 +34,7 @@ from datetime import datetime
 from pathlib import Path
 
 from .common import CASES, CaseSkipped, VerifyContext
-from . import collisions, friction, guards, integrator, modules, stiffness  # noqa: F401  (register cases)
+from . import bonds, collisions, friction, guards, integrator, modules, stiffness  # noqa: F401  (register cases)
 from .report import write_report
 
 __all__ = ["run_verify", "CASES", "default_out_dir"]

@@ -1,0 +1,122 @@
+"""PEPT-style flow analysis of the helical mixer (thesis ch. 4, docs/model.md section 9.2).
+
+Pure numpy, on stored trajectories (positions x (F, N, 3) m and velocities v (F, N, 3) m/s at
+times t (F,) s; z is the mixer axis), so it can be rerun without the DEM:
+  `speed_histogram(v)`       percentage of speed samples per 1 mm/s bin over 0-50 mm/s (of all
+                             samples, as the thesis counted PEPT speeds),
+  `radial_velocity_map(x, v)` mean radial and vertical velocity (v_rho, v_z) on 7 x 7 mm cells of
+                             the (rho, z) plane, with sample counts (plotted mirrored about
+                             the axis),
+  `occupancy(x, cell, lo, hi)` fraction of samples per cubic cell,
+  `dominant_frequency(t, s)` the frequency (Hz) of the highest peak of the spectrum of a signal
+                             (mean removed, Hann window, peak refined by a parabola),
+  `top_region(x, thickness)` samples within `thickness` of the local bed surface (the highest
+                             grain within the same 7 mm rho cell of the frame).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+BIN_MM_S = 1.0
+MAX_MM_S = 50.0
+CELL_M = 7e-3
+
+
+def speeds_mm_s(v) -> np.ndarray:
+    return 1e3 * np.linalg.norm(np.asarray(v, float), axis=-1)
+
+
+def speed_histogram(v, bin_mm_s: float = BIN_MM_S, max_mm_s: float = MAX_MM_S):
+    """(bin edges mm/s, percentage of all samples in each bin)."""
+    s = speeds_mm_s(v).ravel()
+    edges = np.arange(0.0, max_mm_s + 0.5 * bin_mm_s, bin_mm_s)
+    counts, _ = np.histogram(s, edges)
+    return edges, 100.0 * counts / max(len(s), 1)
+
+
+def cylindrical(x, v):
+    """(rho, z, v_rho, v_theta, v_z) of positions and velocities about the z axis."""
+    x = np.asarray(x, float)
+    v = np.asarray(v, float)
+    rho = np.hypot(x[..., 0], x[..., 1])
+    safe = np.where(rho > 0, rho, 1.0)
+    er = np.stack([x[..., 0] / safe, x[..., 1] / safe], -1)
+    vr = v[..., 0] * er[..., 0] + v[..., 1] * er[..., 1]
+    vt = -v[..., 0] * er[..., 1] + v[..., 1] * er[..., 0]
+    return rho, x[..., 2], vr, vt, v[..., 2]
+
+
+def radial_velocity_map(x, v, cell: float = CELL_M, rho_max: float | None = None, z_range=None):
+    """dict(rho_edges, z_edges, v_rho (R, Z), v_z (R, Z), count (R, Z)) m and m/s; cells
+    without samples hold NaN."""
+    rho, z, vr, _vt, vz = cylindrical(x, v)
+    rho, z, vr, vz = (a.ravel() for a in (rho, z, vr, vz))
+    rho_max = rho.max() + 1e-12 if rho_max is None else rho_max
+    z0, z1 = (z.min(), z.max() + 1e-12) if z_range is None else z_range
+    re = np.arange(0.0, rho_max + cell, cell)
+    ze = np.arange(z0, z1 + cell, cell)
+    cnt, _, _ = np.histogram2d(rho, z, [re, ze])
+    sr, _, _ = np.histogram2d(rho, z, [re, ze], weights=vr)
+    sz, _, _ = np.histogram2d(rho, z, [re, ze], weights=vz)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return dict(rho_edges=re, z_edges=ze, v_rho=np.where(cnt > 0, sr / cnt, np.nan),
+                    v_z=np.where(cnt > 0, sz / cnt, np.nan), count=cnt)
+
+
+def occupancy(x, cell: float, lo, hi) -> dict:
+    """dict(edges (3 arrays), fraction (I, J, K)) of samples per cubic cell of edge `cell` m."""
+    x = np.asarray(x, float).reshape(-1, 3)
+    edges = [np.arange(l, h + cell, cell) for l, h in zip(lo, hi)]
+    h, _ = np.histogramdd(x, edges)
+    return dict(edges=edges, fraction=h / max(len(x), 1))
+
+
+def dominant_frequency(t, s) -> float:
+    """Frequency (Hz) of the highest spectral peak of s(t) (uniform t), mean removed."""
+    t = np.asarray(t, float)
+    s = np.asarray(s, float)
+    if len(t) < 8:
+        return float("nan")
+    dt = float(np.median(np.diff(t)))
+    y = (s - s.mean()) * np.hanning(len(s))
+    P = np.abs(np.fft.rfft(y)) ** 2
+    f = np.fft.rfftfreq(len(s), dt)
+    k = int(np.argmax(P[1:])) + 1
+    if 1 <= k < len(P) - 1:
+        a, b, c = np.log(P[k - 1] + 1e-300), np.log(P[k] + 1e-300), np.log(P[k + 1] + 1e-300)
+        den = a - 2 * b + c
+        if den < 0:
+            return float(f[k] + 0.5 * (a - c) / den * (f[1] - f[0]))
+    return float(f[k])
+
+
+def top_region(x, thickness: float, cell: float = CELL_M) -> np.ndarray:
+    """Mask (F, N) of samples within `thickness` (m) below the local bed surface: the highest
+    grain of the same rho cell in the same frame."""
+    x = np.asarray(x, float)
+    if x.ndim == 2:
+        x = x[None]
+    rho = np.hypot(x[..., 0], x[..., 1])
+    idx = np.floor(rho / cell).astype(int)
+    out = np.zeros(rho.shape, bool)
+    for f in range(x.shape[0]):
+        top = np.full(idx[f].max() + 1, -np.inf)
+        np.maximum.at(top, idx[f], x[f, :, 2])
+        out[f] = x[f, :, 2] >= top[idx[f]] - thickness
+    return out
+
+
+def summary(t, x, v, omega: float, tracers, top_thickness: float) -> dict:
+    """Numbers of the PEPT analysis: mean speeds (mm/s) of the whole bed and of the top region,
+    the tracers' dominant z frequency (Hz) and period (s) next to the blade's."""
+    s = speeds_mm_s(v)
+    top = top_region(x, top_thickness)
+    freqs = [dominant_frequency(t, np.asarray(x)[:, k, 2]) for k in tracers]
+    f_med = float(np.nanmedian(freqs)) if freqs else float("nan")
+    f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
+    return dict(mean_speed_mm_s=float(s.mean()), mean_speed_top_mm_s=float(s[top].mean()) if top.any() else None,
+                mean_speed_interior_mm_s=float(s[~top].mean()) if (~top).any() else None,
+                top_region_thickness_m=top_thickness, tracer_z_frequency_Hz=[float(q) for q in freqs],
+                tracer_z_frequency_median_Hz=f_med, tracer_z_period_s=(1.0 / f_med if f_med > 0 else None),
+                blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None),
+                samples=int(s.size), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)

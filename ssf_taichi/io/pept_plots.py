@@ -1,0 +1,123 @@
+"""Plots and numbers of the PEPT-style analysis (analysis/pept.py) from a stored trajectory.
+
+Contract: `pept_report(traj, out_dir, omega=None, tracers=None, top_thickness_m=None)` reads a
+Trajectory with velocities (trajectory.npz of a helix_mixer run; omega, tracers and the top
+region come from its meta unless given), writes into out_dir/plots:
+  pept_speed_histogram.png   speed histograms 0-50 mm/s (whole bed, top region; Fig. 4.7),
+  pept_radial_velocity.png   (v_rho, v_z) vectors on 7 x 7 mm cells, mirrored about the axis
+                             (Fig. 4.8), coloured by speed,
+  pept_occupancy.png         side-view occupancy (fraction of samples, x-z projection),
+  pept_tracer_traces.png     x, y, z of the tracers against time (Fig. 4.5),
+  pept_tracer_paths.png      the tracers' paths in side and top view (Fig. 4.6),
+and returns the numbers of `analysis.pept.summary` plus the histogram (pept.json beside it).
+`python -m ssf_taichi pept RUN_DIR` reruns it on RUN_DIR/trajectory.npz without the DEM.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..analysis import pept
+from ..errors import SSFInputError
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thickness_m: float | None = None) -> dict:
+    if traj.v is None:
+        raise SSFInputError("the trajectory holds no velocities: record it with velocities "
+                            "(helix_mixer --set store_every=S)")
+    meta = traj.meta or {}
+    omega = meta.get("omega_rad_s", 0.0) if omega is None else omega
+    tracers = list(meta.get("tracers", [0]) if tracers is None else tracers)
+    top = meta.get("top_thickness_m", 0.02) if top_thickness_m is None else top_thickness_m
+    t, x, v = np.asarray(traj.times_s, float), np.asarray(traj.x, float), np.asarray(traj.v, float)
+    out = Path(out_dir)
+    pdir = out / "plots"
+    pdir.mkdir(parents=True, exist_ok=True)
+    res = pept.summary(t, x, v, omega, tracers, top)
+    edges, pct = pept.speed_histogram(v)
+    top_mask = pept.top_region(x, top)
+    _e, pct_top = pept.speed_histogram(v[top_mask]) if top_mask.any() else (edges, np.zeros(len(edges) - 1))
+    res["speed_histogram_pct"] = pct.tolist()
+    res["speed_histogram_top_pct"] = pct_top.tolist()
+    res["speed_bin_edges_mm_s"] = edges.tolist()
+    plt = _plt()
+    c = 0.5 * (edges[1:] + edges[:-1])
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    ax.plot(c, pct, "-", label=f"whole bed (mean {res['mean_speed_mm_s']:.3g} mm/s)")
+    if top_mask.any():
+        ax.plot(c, pct_top, "--", label=f"top {top * 1e3:.0f} mm (mean {res['mean_speed_top_mm_s']:.3g} mm/s)")
+    ax.set_xlabel("speed (mm/s)")
+    ax.set_ylabel("samples per 1 mm/s bin (%)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("speed histogram (cf. thesis Fig. 4.7)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(pdir / "pept_speed_histogram.png", dpi=110)
+    plt.close(fig)
+    m = pept.radial_velocity_map(x, v)
+    rc = 0.5 * (m["rho_edges"][1:] + m["rho_edges"][:-1])
+    zc = 0.5 * (m["z_edges"][1:] + m["z_edges"][:-1])
+    R, Z = np.meshgrid(rc, zc, indexing="ij")
+    ok = m["count"] > 0
+    fig, ax = plt.subplots(figsize=(6, 5))
+    sp = np.hypot(m["v_rho"], m["v_z"]) * 1e3
+    for sgn in (1, -1):
+        q = ax.quiver(sgn * R[ok] * 1e3, Z[ok] * 1e3, sgn * m["v_rho"][ok], m["v_z"][ok], sp[ok],
+                      cmap="viridis", angles="xy", pivot="mid")
+    fig.colorbar(q, ax=ax, label="speed in the (rho, z) plane (mm/s)")
+    ax.set_xlabel("radius, mirrored (mm)")
+    ax.set_ylabel("z (mm)")
+    ax.set_aspect("equal")
+    ax.set_title("radial velocity map, 7 x 7 mm cells (cf. thesis Fig. 4.8)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(pdir / "pept_radial_velocity.png", dpi=110)
+    plt.close(fig)
+    lo, hi = x.reshape(-1, 3).min(0), x.reshape(-1, 3).max(0)
+    occ = pept.occupancy(x, pept.CELL_M, lo, hi)
+    side = occ["fraction"].sum(axis=1)
+    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    e = occ["edges"]
+    im = ax.pcolormesh(e[0] * 1e3, e[2] * 1e3, side.T, cmap="magma", shading="flat")
+    fig.colorbar(im, ax=ax, label="fraction of samples (-)")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("z (mm)")
+    ax.set_aspect("equal")
+    ax.set_title("occupancy, side view (7 mm cells summed over y)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(pdir / "pept_occupancy.png", dpi=110)
+    plt.close(fig)
+    fig, axs = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
+    for k in tracers:
+        for a, comp, lab in zip(axs, range(3), "xyz"):
+            a.plot(t, x[:, k, comp] * 1e3, lw=0.8, label=f"grain {k}")
+            a.set_ylabel(f"{lab} (mm)")
+    axs[0].legend(fontsize=7)
+    axs[-1].set_xlabel("time (s)")
+    axs[0].set_title(f"tracer traces (cf. Fig. 4.5); blade period {res['blade_period_s'] or float('nan'):.3g} s, "
+                     f"tracer z period {res['tracer_z_period_s'] or float('nan'):.3g} s", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(pdir / "pept_tracer_traces.png", dpi=110)
+    plt.close(fig)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 4.5))
+    for k in tracers:
+        a1.plot(x[:, k, 0] * 1e3, x[:, k, 2] * 1e3, lw=0.7)
+        a2.plot(x[:, k, 0] * 1e3, x[:, k, 1] * 1e3, lw=0.7)
+    for a, yl, title in ((a1, "z (mm)", "side view"), (a2, "y (mm)", "top view")):
+        a.set_xlabel("x (mm)")
+        a.set_ylabel(yl)
+        a.set_aspect("equal")
+        a.set_title(f"tracer paths, {title} (cf. Fig. 4.6)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(pdir / "pept_tracer_paths.png", dpi=110)
+    plt.close(fig)
+    (out / "pept.json").write_text(json.dumps(res, indent=1))
+    return res

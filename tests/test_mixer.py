@@ -1,0 +1,194 @@
+"""Conical helical-blade mixer (ssf_taichi/mixer.py, scenes/helix_mixer.py, docs/model.md section
+9): the blade on the Eq. 4.3-4.5 curve and its prescribed rotation, the cone wall's Eq. 4.6
+overlap force, normal-only blade contacts, the PEPT analysis on synthetic trajectories, the
+scene and its refusals."""
+import math
+
+import numpy as np
+import pytest
+
+from ssf_taichi import mixer
+from ssf_taichi.analysis import pept
+from ssf_taichi.errors import SSFInputError
+from ssf_taichi.material import PEA, WHEAT
+from ssf_taichi.model import ModelBuilder
+from ssf_taichi.motions import Rotation
+
+D = WHEAT.d_p
+
+
+def _beta_of_z(z):
+    b = np.linspace(0.0, mixer.BETA_MAX, 200001)
+    return np.interp(z, mixer.blade_height(b), b)
+
+
+@pytest.mark.parametrize("width", [0.010, 0.020])
+def test_blade_points_lie_on_the_eq_4_3_to_4_5_curve(width):
+    p = mixer.blade_points(width, D)
+    z = p[:, 2]
+    beta = _beta_of_z(z)
+    # Eq. 4.3 at the ends: z(0) = -100.35 mm, z(3.5 pi) = 43.5 mm
+    assert z.min() == pytest.approx(-0.10035, abs=1e-9)
+    assert z.max() == pytest.approx(1e-3 * (-100.35 + 9.098 * 3.5 * math.pi - 0.605 * (3.5 * math.pi) ** 2
+                                            + 0.088 * (3.5 * math.pi) ** 3), abs=1e-9)
+    # Eq. 4.4: the angle of every point is beta, its radius within the width below r(beta)
+    ang = np.arctan2(p[:, 1], p[:, 0])
+    dang = np.angle(np.exp(1j * (ang - beta)))
+    assert np.abs(dang).max() < 1e-6
+    rho = np.hypot(p[:, 0], p[:, 1])
+    r = (mixer.R_MAX - mixer.R_MIN) / mixer.HEIGHT * (z + mixer.HEIGHT / 2) + mixer.R_MIN
+    assert np.all(rho <= r - 0.5 * D + 1e-9) and np.all(rho >= r - width + 0.5 * D - 1e-9)
+    # overlapping: neighbours along the outer edge at most `spacing` apart
+    outer = p[np.abs(rho - (r - 0.5 * D)) < 1e-9]
+    gaps = np.linalg.norm(np.diff(outer, axis=0), axis=1)
+    assert gaps.max() <= mixer.SPACING * (1 + 1e-6)
+
+
+def test_blade_moves_as_the_prescribed_rotation(ti_cpu):
+    """Eq. 4.5: x = rho cos(omega t - beta), y = -rho sin(omega t - beta), z fixed."""
+    from ssf_taichi.engine import Simulation
+    omega = 5 * 2 * math.pi / 60
+    geom = mixer.blade_points(0.01, D)[::40]
+    b = mixer._builder(WHEAT, omega, geom, mixer.SPACING, D)
+    lo, hi = mixer.box()
+    sim = Simulation(b.finalize(lo, hi, cell_capacity=mixer.cell_capacity(mixer.SPACING, D)))
+    sim.advance(3000)
+    t = sim.t
+    g = sim.state()["geom_x"]
+    rho = np.hypot(geom[:, 0], geom[:, 1])
+    beta = np.arctan2(geom[:, 1], geom[:, 0])
+    np.testing.assert_allclose(g[:, 0], rho * np.cos(omega * t - beta), atol=1e-14)
+    np.testing.assert_allclose(g[:, 1], -rho * np.sin(omega * t - beta), atol=1e-14)
+    np.testing.assert_array_equal(g[:, 2], geom[:, 2])
+    # the blade's velocity is the prescribed displacement over the step (clockwise about +z)
+    v = sim.s.v.to_numpy()[sim.n:]
+    assert np.all(v[:, 0] * g[:, 1] - v[:, 1] * g[:, 0] > 0)   # -omega about z
+
+
+def test_grain_on_the_cone_wall_feels_the_eq_4_6_overlap(ti_cpu):
+    from ssf_taichi.engine import Simulation
+    cone = mixer.walls()[0]
+    a = mixer.WALL_ANGLE
+    z, delta = -0.02, 3e-4
+    R = float(cone.radius_at(z))
+    rho = R - (0.5 * D - delta) / math.cos(a)          # Eq. 4.6: delta = sigma/2 - (R - rho) cos(a)
+    b = ModelBuilder(3, WHEAT, gravity=0.0)
+    b.add_wall(cone)
+    phi = 0.7
+    b.add_grains([[rho * math.cos(phi), rho * math.sin(phi), z]])
+    lo, hi = mixer.box()
+    sim = Simulation(b.finalize(lo, hi))
+    f = sim.compute_forces()["f"][0]
+    n = np.array([-math.cos(a) * math.cos(phi), -math.cos(a) * math.sin(phi), math.sin(a)])
+    np.testing.assert_allclose(f, WHEAT.k_n * delta * n, rtol=1e-10, atol=1e-15)
+    assert cone.gap_np(np.array([[rho * math.cos(phi), rho * math.sin(phi), z]]))[0] == pytest.approx(0.5 * D - delta)
+    assert math.degrees(a) == pytest.approx(21.8, abs=0.01)
+
+
+def test_grain_on_the_blade_gets_no_tangential_force(ti_cpu):
+    """A grain sliding over a blade particle: the force is along the line of centres only (no
+    friction), and it is the normal spring-dashpot."""
+    from ssf_taichi.engine import Simulation
+    geom = np.array([[0.05, 0.0, 0.0]])
+    b = mixer._builder(WHEAT, 0.0, geom, mixer.SPACING, D)
+    b.gravity = (0.0, 0.0, 0.0)
+    delta = 2e-4
+    b.add_grains([[0.05, 0.0, D - delta]], v=[[0.03, -0.02, 0.0]])
+    lo, hi = mixer.box()
+    sim = Simulation(b.finalize(lo, hi, cell_capacity=64), geometry_capacity=8)
+    f = sim.compute_forces()["f"][0]
+    np.testing.assert_allclose(f[:2], 0.0, atol=1e-15)
+    assert f[2] == pytest.approx(WHEAT.k_n * delta, rel=1e-9)
+    # the same grain against a grain-like body with friction would feel a tangential force
+    b2 = ModelBuilder(3, WHEAT, gravity=0.0)
+    b2.add_geometry(geom, motion=b2.add_motion(Rotation((0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 1.0))))
+    b2.add_grains([[0.05, 0.0, D - delta]], v=[[0.03, -0.02, 0.0]])
+    f2 = Simulation(b2.finalize(lo, hi)).compute_forces()["f"][0]
+    assert np.abs(f2[:2]).max() > 1e-4
+
+
+# ------------------------------------------------------------------ PEPT analysis
+
+def test_pept_analysis_returns_known_speeds_frequencies_and_maps():
+    rng = np.random.default_rng(0)
+    F, N = 400, 50
+    t = np.arange(F) * 0.1
+    f0 = 1 / 12.0                                   # the blade period at 5 rpm
+    phase = rng.uniform(0, 2 * np.pi, N)
+    rho0 = rng.uniform(0.02, 0.08, N)
+    th = rng.uniform(0, 2 * np.pi, N)
+    z = 0.01 * np.sin(2 * np.pi * f0 * t[:, None] + phase) - 0.03
+    x = np.stack([np.broadcast_to(rho0 * np.cos(th), (F, N)), np.broadcast_to(rho0 * np.sin(th), (F, N)), z], -1)
+    # velocities: radial 3 mm/s outward, vertical 4 mm/s up: speed 5 mm/s
+    er = np.stack([np.cos(th), np.sin(th)], -1)
+    v = np.zeros((F, N, 3))
+    v[..., 0], v[..., 1], v[..., 2] = 3e-3 * er[:, 0], 3e-3 * er[:, 1], 4e-3
+    edges, pct = pept.speed_histogram(v)
+    assert pct.sum() == pytest.approx(100.0)
+    assert pct[5] == pytest.approx(100.0)          # every sample in the 5-6 mm/s bin
+    for k in range(5):
+        assert pept.dominant_frequency(t, x[:, k, 2]) == pytest.approx(f0, rel=0.01)
+    m = pept.radial_velocity_map(x, v)
+    ok = m["count"] > 0
+    np.testing.assert_allclose(m["v_rho"][ok], 3e-3)
+    np.testing.assert_allclose(m["v_z"][ok], 4e-3)
+    assert m["count"].sum() == F * N
+    occ = pept.occupancy(x, 7e-3, (-0.09, -0.09, -0.05), (0.09, 0.09, 0.0))
+    assert occ["fraction"].sum() == pytest.approx(1.0)
+    res = pept.summary(t, x, v, 5 * 2 * np.pi / 60, [0, 1, 2], 0.005)
+    assert res["mean_speed_mm_s"] == pytest.approx(5.0)
+    assert res["tracer_z_period_s"] == pytest.approx(12.0, rel=0.01)
+    assert res["blade_period_s"] == pytest.approx(12.0)
+
+
+def test_top_region_selects_grains_below_the_local_surface():
+    x = np.array([[[0.001, 0.0, 0.10], [0.002, 0.0, 0.085], [0.003, 0.0, 0.05],
+                   [0.030, 0.0, 0.02], [0.031, 0.0, -0.001]]])
+    top = pept.top_region(x, 0.02)
+    assert top[0].tolist() == [True, True, False, True, False]
+
+
+# ------------------------------------------------------------------ scene and bad input
+
+def test_helix_mixer_scene_runs_and_reports_pept(tmp_path, monkeypatch):
+    import json
+    from ssf_taichi.run import run_scene
+    monkeypatch.setenv("SSF_CACHE", str(tmp_path / "cache"))
+    summ = run_scene("helix_mixer", {"n_particles": 200, "settle_time": 0.2, "store_every": 0.02, "tracers": 2},
+                     duration_s=0.1, out_dir=tmp_path / "run", frames=2, movie="none", progress=False,
+                     log=lambda s: None)
+    r = summ["results"]["pept"]
+    assert r["blade_period_s"] == pytest.approx(12.0)
+    assert r["frames"] == 6 and r["samples"] == 6 * 200
+    assert r["mean_speed_mm_s"] > 0
+    ps = summ["parameters_si"]
+    assert ps["substrate"] == "wheat" and ps["omega_rad_s"] == pytest.approx(5 * 2 * math.pi / 60)
+    assert ps["blade_width_m"] == 0.010 and summ["geometry_particles"] == ps["blade_particles"] + ps["axis_particles"] + ps["arm_particles"]
+    for f in ("pept_speed_histogram.png", "pept_radial_velocity.png", "pept_tracer_traces.png", "entropy.png"):
+        assert (tmp_path / "run" / "plots" / f).is_file(), f
+    data = json.loads((tmp_path / "run" / "pept.json").read_text())
+    assert len(data["speed_histogram_pct"]) == 50
+    from ssf_taichi.io.pept_plots import pept_report
+    from ssf_taichi.trajectory import Trajectory
+    again = pept_report(Trajectory.load(tmp_path / "run" / "trajectory.npz"), tmp_path / "again")
+    assert again["mean_speed_mm_s"] == pytest.approx(r["mean_speed_mm_s"], rel=1e-6)
+
+
+def test_cases_select_table_4_ii():
+    from ssf_taichi.scene import load_scene
+    sc = load_scene("helix_mixer")
+    assert sc.CASES[5] == ("pea", 5.0, 0.010) and sc.CASES[4] == ("wheat", 1.0, 0.020)
+    assert mixer.check_sheet(D, mixer.SPACING, PEA.d_p) is None
+
+
+@pytest.mark.parametrize("over, match", [
+    ({"n_particles": 60000}, "n_particles"),
+    ({"blade_width": 3.0}, "blade_width"),
+    ({"case": 5, "blade_particle_d": 1.0, "blade_spacing": 8.0}, "blade_spacing")])
+def test_bad_mixer_input_is_refused(tmp_path, monkeypatch, over, match):
+    from ssf_taichi.run import run_scene
+    monkeypatch.setenv("SSF_CACHE", str(tmp_path / "cache"))
+    with pytest.raises(SSFInputError, match=match):
+        run_scene("helix_mixer", over, duration_s=0.01, out_dir=tmp_path / "run", frames=0, movie="none",
+                  progress=False, log=lambda s: None)
+    assert not (tmp_path / "run").exists()
