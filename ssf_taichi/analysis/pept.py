@@ -112,7 +112,8 @@ def summary(t, x, v, omega: float, tracers, top_thickness: float) -> dict:
     s = speeds_mm_s(v)
     top = top_region(x, top_thickness)
     freqs = [dominant_frequency(t, np.asarray(x)[:, k, 2]) for k in tracers]
-    f_med = float(np.nanmedian(freqs)) if freqs else float("nan")
+    fin = [q for q in freqs if np.isfinite(q)]
+    f_med = float(np.median(fin)) if fin else float("nan")
     f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
     return dict(mean_speed_mm_s=float(s.mean()), mean_speed_top_mm_s=float(s[top].mean()) if top.any() else None,
                 mean_speed_interior_mm_s=float(s[~top].mean()) if (~top).any() else None,
