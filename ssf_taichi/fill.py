@@ -65,10 +65,12 @@ def cubic_in_cylinder(radius: float, length: float, n: int, d: float, spacing: f
     return _jitter(pts, d, rng)
 
 
-def cubic_in_cone(r_min: float, r_max: float, height: float, n: int, d: float, spacing: float = 1.04,
-                  rng=None, exclude=None) -> np.ndarray:
+def cubic_in_cone(r_min: float, r_max: float, height: float, n: int, d: float, spacing: float = 1.15,
+                  rng=None, exclude=None, jitter: float = 0.07) -> np.ndarray:
     """3D simple-cubic lattice inside a cone about the z axis (radius r_min at z = -height/2,
-    r_max at +height/2), clear of the wall by half a lattice spacing, filled from the bottom."""
+    r_max at +height/2), clear of the wall by half a lattice spacing, filled from the bottom.
+    The jitter (x d, below half the gap between sites) breaks the lattice, so the grains settle
+    into a random packing instead of stacking in columns."""
     rng = rng or np.random.default_rng(0)
     s = spacing * d
     ax = np.arange(-r_max + 0.5 * s, r_max, s)
@@ -79,7 +81,7 @@ def cubic_in_cone(r_min: float, r_max: float, height: float, n: int, d: float, s
     cos_a = height / np.hypot(height, r_max - r_min)
     inside = (R - np.hypot(pts[:, 0], pts[:, 1])) * cos_a >= 0.5 * s
     pts = _lowest(pts[inside], n, f"cone of radii {r_min}..{r_max} m and height {height} m", exclude, 0.5 * s)
-    return _jitter(pts, d, rng)
+    return _jitter(pts, d, rng, min(jitter, 0.45 * (spacing - 1.0)))
 
 
 def lattice_in_box(lo, hi, n: int, d: float, spacing: float = 1.04, rng=None) -> np.ndarray:
