@@ -7,6 +7,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
              ns per particle-step, bytes per grain, neighbour-list builds per 1000 steps,
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
+  mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
+             wall time per blade rotation, geometry neighbours per grain (--mixer),
   breakdown  time per step of drum2d split into list/grid rebuild, force terms and integration
              (--breakdown).
 Particle-steps count grains only; geometry particles (baffles) are reported separately.
@@ -16,7 +18,7 @@ Particle-steps count grains only; geometry particles (baffles) are reported sepa
     python benchmarks/dem_throughput.py --drum3d --breakdown --sizes
     python benchmarks/dem_throughput.py --arch cuda --sizes 100000 1000000
 Targets (2-core CPU): drum2d >= 2e4 steps/s; cost per particle-step flat within 20 % from 1e4
-to 1e6 grains, 1e6 grains in 2 GB; thesis drum3d <= 20 min per rotation; the 36k box against
+to 1e6 grains, 1e6 grains in 2 GB; thesis drum3d <= 20 min per rotation; mixer case 1 <= 10 min per rotation (12 in 2 h); the 36k box against
 LAMMPS is benchmarks/peer_lammps.py.
 """
 
@@ -95,6 +97,25 @@ def bench_drum3d(steps: int, kernel=None) -> dict:
     return row
 
 
+def bench_mixer(steps: int, case: int = 1, spacing_mm: float | None = None, kernel=None) -> dict:
+    """The thesis' helical mixer, Table 4.II case (13248 wheat grains, blade + axis + arms),
+    after the blade has turned 0.1 s: steps/s and wall time per blade rotation."""
+    scene = load_scene("helix_mixer")
+    over = {"case": case, "store_every": 0.0}
+    if spacing_mm:
+        over["blade_spacing"] = spacing_mm
+    setup = scene.build(resolve_params(scene, over), Context(log=print))
+    sim = Simulation(setup.model, kernel=kernel)
+    sim.advance(int(0.1 / sim.dt))
+    sec = time_steps(sim, steps, repeats=2)
+    ng = sim.nl.n_gnbr.to_numpy()[:sim.n]
+    row = _row(f"helix_mixer case {case}" + (f" spacing {spacing_mm} mm" if spacing_mm else ""), sim, sec, steps)
+    steps_per_rot = (2 * math.pi / abs(setup.omega)) / sim.dt
+    row.update(dt_s=sim.dt, minutes_per_rotation=steps_per_rot * sec / 60,
+               geometry_neighbours_mean=float(ng.mean()), geometry_neighbours_max=int(ng.max()))
+    return row
+
+
 @ti.kernel
 def _k_integrate(sim: ti.template(), n: ti.i32):
     ti.loop_config(serialize=True)
@@ -144,6 +165,9 @@ def main(argv=None):
     ap.add_argument("--no-drum2d", action="store_true")
     ap.add_argument("--drum3d", action="store_true", help="thesis 3D drum, minutes per rotation")
     ap.add_argument("--breakdown", action="store_true", help="drum2d per-step time breakdown")
+    ap.add_argument("--mixer", action="store_true", help="helical mixer case 1, minutes per rotation")
+    ap.add_argument("--mixer-spacing", type=float, nargs="*", default=[None],
+                    help="blade particle spacings (mm) to time; default the scene's")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -156,6 +180,9 @@ def main(argv=None):
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))
+    if a.mixer:
+        for sp in a.mixer_spacing:
+            rows.append(bench_mixer(500, 1, sp))
     if a.breakdown:
         extra["breakdown_us"] = breakdown()
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "

@@ -59,6 +59,14 @@ def build_parser() -> argparse.ArgumentParser:
     vf.add_argument("--quick", action="store_true", help="a short sweep (a couple of minutes)")
     vf.add_argument("--out", help="output folder (default outputs/verify-<timestamp>)")
     vf.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    pp = sub.add_parser("pept", help="rerun the PEPT-style flow analysis on a stored mixer trajectory",
+                        description="PEPT-style analysis (speed histograms, radial velocity map, occupancy, "
+                                    "tracer traces) of RUN_DIR/trajectory.npz, without the DEM. Example: "
+                                    "python -m ssf_taichi pept outputs/helix_case1 --tracers 0 5")
+    pp.add_argument("run_dir", help="a helix_mixer run folder holding trajectory.npz (or the .npz file)")
+    pp.add_argument("--out", help="output folder (default: the run folder)")
+    pp.add_argument("--tracers", type=int, nargs="*", help="grain indices to trace (default: the run's)")
+    pp.add_argument("--top", type=_float, help="top-region thickness in mm (default: the run's)")
     return ap
 
 
@@ -79,6 +87,19 @@ def main(argv=None) -> int:
                       duration_s=args.duration, out_dir=args.out, frames=args.frames,
                       movie=args.movie, live=args.live, arch=args.arch, precision=args.precision,
                       seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress)
+            return 0
+        if args.command == "pept":
+            from pathlib import Path
+            from .io.pept_plots import pept_report
+            from .trajectory import Trajectory
+            src = Path(args.run_dir)
+            f = src if src.suffix == ".npz" else src / "trajectory.npz"
+            tr = Trajectory.load(f)
+            res = pept_report(tr, args.out or f.parent, tracers=args.tracers,
+                              top_thickness_m=None if args.top is None else args.top * 1e-3)
+            print(f"mean speed {res['mean_speed_mm_s']:.3g} mm/s (top region {res['mean_speed_top_mm_s']} mm/s); "
+                  f"tracer z period {res['tracer_z_period_s']} s, blade period {res['blade_period_s']} s -> "
+                  f"{Path(args.out or f.parent) / 'pept.json'}")
             return 0
         if args.command == "verify":
             from .verify import run_verify

@@ -172,6 +172,10 @@ def test_helix_mixer_scene_runs_and_reports_pept(tmp_path, monkeypatch):
     from ssf_taichi.trajectory import Trajectory
     again = pept_report(Trajectory.load(tmp_path / "run" / "trajectory.npz"), tmp_path / "again")
     assert again["mean_speed_mm_s"] == pytest.approx(r["mean_speed_mm_s"], rel=1e-6)
+    from ssf_taichi.cli import main
+    assert main(["pept", str(tmp_path / "run"), "--out", str(tmp_path / "cli"), "--tracers", "0"]) == 0
+    assert json.loads((tmp_path / "cli" / "pept.json").read_text())["mean_speed_mm_s"] == pytest.approx(r["mean_speed_mm_s"], rel=1e-6)
+    assert main(["pept", str(tmp_path / "nothing")]) == 2
 
 
 def test_cases_select_table_4_ii():

@@ -13,8 +13,9 @@ start and at the end of each run (captured from the run's own analysis object):
     contact energy stored in the start state, E_el = sum k delta^2 / 2, from the potential energy
     the bed releases, and from the turning drum. Bounds (Delta PE counted exactly from the
     states): KE_end + PE_end + E_el,end <= KE_0 + PE_0 + E_el,0 + M (omega R)^2 (the contact
-    laws dissipate; the drum term is twice the solid-body kinetic energy at the mantle speed,
-    the most a short start-up can give the bed), and the kinetic energy in every metrics row
+    laws dissipate; the drive term is twice the solid-body kinetic energy at the speed of the
+    mantle or of the outermost geometry particle (baffle tip, blade edge), the most a short
+    start-up can give the bed), and the kinetic energy in every metrics row
     is below KE_0 + E_el,0 + M (omega R)^2 (a settled bed does not fall).
 """
 import json
@@ -98,7 +99,8 @@ def _check_physics(summary, cap, rows, settled=True):
         assert np.all(gap > 0.5 * r), (wall.name, int(np.argmin(gap / r)), float((gap / r).min()))
     g = np.asarray(model.gravity)
     pe = lambda st: -np.sum(model.mass * (st["x"] @ g))   # noqa: E731
-    radius = max([getattr(w, "radius", 0.0) for w in model.walls] + [0.0])
+    radius = max([getattr(w, "radius", 0.0) for w in model.walls] + [0.0]
+                 + ([float(np.linalg.norm(model.geom_ref, axis=1).max())] if len(model.geom_ref) else []))
     drive = model.mass.sum() * ((cap["setup"].omega or 0.0) * radius) ** 2
     ke = rows["kinetic_energy_J"]
     e_el0 = _contact_energy(st0, model, cap["t0"])

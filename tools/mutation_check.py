@@ -78,7 +78,7 @@ ROOT = Path(__file__).resolve().parents[1]
 #: physics-heavy, fast test files: run first so that most mutants die early
 FAST_TESTS = ("tests/test_forces_motion.py", "tests/test_contact.py", "tests/test_walls.py",
               "tests/test_grid.py", "tests/test_heat.py", "tests/test_water.py",
-              "tests/test_engine_design.py", "tests/test_bonds.py")
+              "tests/test_engine_design.py", "tests/test_bonds.py", "tests/test_mixer.py")
 #: test files run before FAST_TESTS for a mutant of a given source file (only a speed-up)
 FIRST_TESTS = {
     "ssf_taichi/modules/heat.py": ("tests/test_heat.py",),
@@ -87,6 +87,8 @@ FIRST_TESTS = {
     "ssf_taichi/modules/bonds.py": ("tests/test_bonds.py",),
     "ssf_taichi/analysis/aggregates.py": ("tests/test_bonds.py",),
     "scenes/bonds2d.py": ("tests/test_bonds.py",),
+    "ssf_taichi/mixer.py": ("tests/test_mixer.py",),
+    "ssf_taichi/analysis/pept.py": ("tests/test_mixer.py",),
     "ssf_taichi/neighbours.py": ("tests/test_engine_design.py", "tests/test_grid.py"),
 }
 DEFAULT_TIMEOUT_S = 900
@@ -111,6 +113,7 @@ I, E, S = "ssf_taichi/integrators.py", "ssf_taichi/engine.py", "ssf_taichi/state
 MAT, K, NB = "ssf_taichi/material.py", "ssf_taichi/constants.py", "ssf_taichi/neighbours.py"
 H, WA, SP = "ssf_taichi/modules/heat.py", "ssf_taichi/modules/water.py", "ssf_taichi/modules/spray.py"
 BO, AG, SB = "ssf_taichi/modules/bonds.py", "ssf_taichi/analysis/aggregates.py", "scenes/bonds2d.py"
+MX, PE = "ssf_taichi/mixer.py", "ssf_taichi/analysis/pept.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -558,6 +561,43 @@ MUTANTS: tuple[Mutant, ...] = (
       "return dict(frac_single=float(np.mean(cls == SINGLE)), frac_small=float(np.mean(cls == LARGE)),\n"
       "                frac_large=float(np.mean(cls == SMALL))",
       "fractions of small and large aggregates swapped"),
+    # ---------------------------------------------------------------- helical mixer
+    M("cone.normal_outward", W,
+      "            n[0] = -self.cos_a * x[0] / rho\n            n[1] = -self.cos_a * x[1] / rho",
+      "            n[0] = self.cos_a * x[0] / rho\n            n[1] = self.cos_a * x[1] / rho",
+      "the cone wall pushes grains outwards (radial normal component reversed)"),
+    M("cone.normal_down", W,
+      "        n[2] = self.sin_a",
+      "        n[2] = -self.sin_a",
+      "the cone wall's normal points down instead of up the slope"),
+    M("cone.gap_not_perpendicular", W,
+      "        gap = (R - rho) * self.cos_a",
+      "        gap = (R - rho)",
+      "horizontal instead of perpendicular distance to the cone (Eq. 4.6 without cos alpha)"),
+    M("mixer.blade_poly_swapped", MX,
+      "return 1e-3 * (-a0 + a1 * b + a2 * b ** 2 + a3 * b ** 3)",
+      "return 1e-3 * (-a0 + a1 * b + a3 * b ** 2 + a2 * b ** 3)",
+      "Eq. 4.3 coefficients a2 and a3 swapped"),
+    M("mixer.rotation_direction", MX,
+      "rot = Rotation(center=(0.0, 0.0, 0.0), omega=-omega, axis=(0.0, 0.0, 1.0))",
+      "rot = Rotation(center=(0.0, 0.0, 0.0), omega=omega, axis=(0.0, 0.0, 1.0))",
+      "the blade turns the wrong way (Eq. 4.5: angle beta - omega t)"),
+    M("mixer.blade_friction", MX,
+      '    b.info["geometry_normal_only"] = True',
+      '    b.info["geometry_normal_only"] = False',
+      "blade contacts get friction (the thesis: normal forces only)"),
+    M("pept.radial_sign", PE,
+      "    vr = v[..., 0] * er[..., 0] + v[..., 1] * er[..., 1]",
+      "    vr = -v[..., 0] * er[..., 0] - v[..., 1] * er[..., 1]",
+      "radial velocity sign reversed in the vector maps"),
+    M("pept.frequency_bin", PE,
+      "    k = int(np.argmax(P[1:])) + 1",
+      "    k = int(np.argmax(P[1:]))",
+      "dominant frequency one bin low"),
+    M("pept.top_region_above", PE,
+      "        out[f] = x[f, :, 2] >= top[idx[f]] - thickness",
+      "        out[f] = x[f, :, 2] >= top[idx[f]] - 2 * thickness",
+      "top region twice as deep as asked"),
 )
 
 

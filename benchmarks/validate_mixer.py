@@ -1,0 +1,122 @@
+"""Validation of the helical-blade mixer against thesis chapter 4 (Table 4.II). Not a test.
+
+Runs the helix_mixer cases (default 1-6) for --rotations blade rotations each (the thesis ran
+12), one `python -m ssf_taichi scene helix_mixer --set case=K` process per case (--jobs at a
+time; --resume reuses finished runs), and prints per case: entropy after each rotation (Eq. 4.7,
+cubic cells of 2 d_p), mean speed of the bed and of the top region (mm/s), the tracers' dominant
+z period against the blade period, and the run time; then the thesis statements that the runs
+can check:
+  - a tracer's z oscillates at the blade period (12 s at 5 rpm),
+  - the top-region mean speed is only about 2.2x higher at 5 rpm than at 1 rpm (interior 4.2x),
+  - the larger blade mixes faster per rotation (entropy, cases 3 vs 1, 4 vs 2),
+  - wheat and peas mix alike (cases 5 vs 1, 6 vs 3),
+  - without wall friction the bed turns with the blade (--friction-study: case 1 with
+    wall_friction=false; the bed's mean angular speed about the axis against the blade's).
+The 60-rotation run (entropy levels off at ~0.87 after 30-40 rotations) is
+`--cases 1 --rotations 60`.
+
+    python benchmarks/validate_mixer.py --cases 1 --rotations 2          # ~40 min on 2 cores
+    python benchmarks/validate_mixer.py --rotations 12 --jobs 2          # the thesis' length
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+
+def run_case(case, a, out: Path, extra=()):
+    tag = f"case{case}" + ("".join("_" + e.replace("=", "-") for e in extra))
+    d = out / tag
+    summ = d / "summary.json"
+    if a.resume and summ.exists() and json.loads(summ.read_text()).get("status") == "completed":
+        return tag, json.loads(summ.read_text())
+    cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--set", f"case={case}",
+           "--rotations", str(a.rotations), "--out", str(d), "--no-progress", "--frames", str(a.frames)]
+    for kv in list(a.set) + list(extra):
+        cmd += ["--set", kv]
+    with open(out / f"{tag}.log", "w") as log:
+        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
+    return tag, (json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"})
+
+
+def bed_turning(d: Path):
+    """Mean angular speed (rad/s) of the grains about the axis over the stored trajectory."""
+    f = d / "trajectory.npz"
+    if not f.exists():
+        return None
+    z = np.load(f)
+    x, v = z["x"].astype(float), z["v"].astype(float)
+    rho2 = x[..., 0] ** 2 + x[..., 1] ** 2
+    om = (x[..., 0] * v[..., 1] - x[..., 1] * v[..., 0]) / np.maximum(rho2, 1e-12)
+    return float(om.mean())
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
+    ap.add_argument("--rotations", type=float, default=12.0)
+    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--friction-study", action="store_true", help="also case 1 without wall friction")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--out", default="outputs/validate_mixer")
+    ap.add_argument("--resume", action="store_true")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(c, ()) for c in a.cases] + ([(1, ("wall_friction=false",))] if a.friction_study else [])
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max(1, a.jobs)) as pool:
+        res = list(pool.map(lambda j: run_case(j[0], a, out, j[1]), jobs))
+    rows = {}
+    for tag, s in res:
+        r = s.get("results", {})
+        p = r.get("pept", {})
+        m = out / tag / "metrics.csv"
+        ent = {}
+        if m.exists():
+            data = np.genfromtxt(m, delimiter=",", names=True)
+            for k in range(1, int(a.rotations) + 1):
+                sel = np.flatnonzero(data["rotations"] >= k - 1e-6)
+                if len(sel):
+                    ent[k] = float(data["entropy"][sel[0]])
+        rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, mean_speed_mm_s=p.get("mean_speed_mm_s"),
+                         mean_speed_top_mm_s=p.get("mean_speed_top_mm_s"),
+                         mean_speed_interior_mm_s=p.get("mean_speed_interior_mm_s"),
+                         tracer_z_period_s=p.get("tracer_z_period_s"), blade_period_s=p.get("blade_period_s"),
+                         dem_wall_s=s.get("wall_time_s"), rotations=s.get("rotations"),
+                         wall_s_per_rotation=(s["wall_time_s"] / s["rotations"]) if s.get("wall_time_s") and s.get("rotations") else None,
+                         bed_angular_speed_rad_s=bed_turning(out / tag),
+                         blade_angular_speed_rad_s=-(s.get("parameters_si") or {}).get("omega_rad_s", float("nan")))
+    checks = {}
+    g = lambda t, k: (rows.get(t) or {}).get(k)  # noqa: E731
+    if g("case1", "mean_speed_top_mm_s") and g("case2", "mean_speed_top_mm_s"):
+        checks["top_speed_ratio_5_over_1_rpm"] = g("case1", "mean_speed_top_mm_s") / g("case2", "mean_speed_top_mm_s")
+        checks["interior_speed_ratio_5_over_1_rpm"] = g("case1", "mean_speed_interior_mm_s") / g("case2", "mean_speed_interior_mm_s")
+    last = lambda t: (list((g(t, "entropy_by_rotation") or {}).values()) or [None])[-1]  # noqa: E731
+    for big, small in (("case3", "case1"), ("case4", "case2"), ("case5", "case1"), ("case6", "case3")):
+        if last(big) is not None and last(small) is not None:
+            checks[f"final_entropy_{big}_vs_{small}"] = (last(big), last(small))
+    report = dict(rows=rows, checks=checks, rotations=a.rotations, total_wall_s=time.perf_counter() - t0)
+    (out / "validate_mixer.json").write_text(json.dumps(report, indent=1))
+    for tag, r in rows.items():
+        e = r["entropy_by_rotation"]
+        print(f"{tag}: {r['status']}; entropy by rotation {', '.join(f'{k}: {v:.3f}' for k, v in e.items())}; "
+              f"mean speed {r['mean_speed_mm_s']} mm/s (top {r['mean_speed_top_mm_s']}); tracer z period "
+              f"{r['tracer_z_period_s']} s (blade {r['blade_period_s']} s); bed turning {r['bed_angular_speed_rad_s']} "
+              f"rad/s (blade {r['blade_angular_speed_rad_s']:.3g}); {r['wall_s_per_rotation']} s per rotation")
+    for k, v in checks.items():
+        print(k, v)
+    return report
+
+
+if __name__ == "__main__":
+    main()
