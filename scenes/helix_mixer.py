@@ -111,7 +111,7 @@ def build(p, ctx):
     b.info["title"] = f"helix_mixer case {case}: {sub}, {rpm:g} rpm, blade {width * 1e3:g} mm"
     model = b.finalize(lo, hi, cell_capacity=mixer.cell_capacity(spacing, mat.d_p, d_b))
     if p["view"] == "side":
-        view = View(3, lo, hi, width_px=480, mode="section", y_section=0.0)
+        view = View(3, lo, hi, width_px=480, mode="slab", y_section=0.0)
         project, overlay = None, None
     else:
         view = View(3, (lo[0], -hi[2], lo[1]), (hi[0], -lo[2], hi[1]), width_px=480, mode="spheres")

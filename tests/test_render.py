@@ -126,6 +126,15 @@ def test_section_mode_draws_only_cut_particles():
     assert abs(red - np.pi * 8.66 ** 2) < 20             # drawn with its cut radius
 
 
+def test_slab_mode_draws_cut_particles_at_full_radius_nearest_on_top():
+    v = View(dim=3, lo=(0.0, -0.5, 0.0), hi=(1.0, 0.5, 1.0), width_px=100, mode="slab")
+    pos = [[0.5, 0.08, 0.5], [0.5, 0.01, 0.5], [0.2, 0.3, 0.2]]      # the last is not cut
+    img = render(v, pos, [0.1, 0.05, 0.1], [RED, GREEN, RED])
+    assert tuple(img[50, 50]) == (0, 255, 0)          # nearest the plane on top
+    assert tuple(img[50, 58]) == (255, 0, 0)          # full radius 0.1 of the far one, not its cut radius
+    assert tuple(img[80, 20]) == tuple(WHITE)         # not cut: not drawn
+
+
 def test_colour_helpers_and_overlays():
     c = tag_colors([0, 1, 0, 9])
     assert c.shape == (4, 3) and np.allclose(c[0], c[2]) and not np.allclose(c[0], c[1])

@@ -23,6 +23,8 @@ height is chosen to keep pixels square.
   upper left, plus ambient.
 * ``'section'``: only particles cut by the plane ``y = y_section`` are drawn, each
   as a flat disc of its cut radius ``sqrt(r**2 - (y - y_section)**2)``.
+* ``'slab'``: the particles cut by that plane, each as a disc of its full radius, the one
+  nearest the plane on top (a thin slice as the thesis' cross-sections show it).
 
 In 2D (and in section mode) discs are painted in array order: a later particle
 covers an earlier one; baffle ``geometry`` particles are painted after the grains.
@@ -88,7 +90,7 @@ class View:
     lo, hi: world bounding box corners, m, tuples of length ``dim``
         (2D: ``(x, z)``; 3D: ``(x, y, z)``).
     width_px: image width, px; height follows from the box aspect ratio.
-    mode: 3D only, ``'spheres'`` or ``'section'`` (ignored in 2D).
+    mode: 3D only, ``'spheres'``, ``'section'`` or ``'slab'`` (ignored in 2D).
     y_section: 3D section plane position, m.
     """
 
@@ -108,8 +110,8 @@ class View:
             raise ValueError("View.lo and View.hi must have length dim")
         if any(h <= l for l, h in zip(self.lo, self.hi)):
             raise ValueError(f"empty box lo={self.lo} hi={self.hi}")
-        if self.mode not in ("spheres", "section"):
-            raise ValueError(f"View.mode must be 'spheres' or 'section', got {self.mode!r}")
+        if self.mode not in ("spheres", "section", "slab"):
+            raise ValueError(f"View.mode must be 'spheres', 'section' or 'slab', got {self.mode!r}")
         if self.width_px < 1:
             raise ValueError("View.width_px must be >= 1")
 
@@ -431,6 +433,11 @@ def render(view: View, pos, radius, rgb, walls=(), geometry=None, lines=None) ->
             _paint_discs(img, view, pos[:, 0], pos[:, 1], radius, rgb)
         elif view.mode == "spheres":
             _paint_spheres(img, view, pos, radius, rgb)
+        elif view.mode == "slab":
+            dy = np.abs(pos[:, 1] - view.y_section)
+            cut = np.flatnonzero(dy < radius)
+            cut = cut[np.argsort(-dy[cut], kind="stable")]      # nearest the plane painted last
+            _paint_discs(img, view, pos[cut, 0], pos[cut, 2], radius[cut], rgb[cut])
         else:
             dy = pos[:, 1] - view.y_section
             cut = np.abs(dy) < radius
