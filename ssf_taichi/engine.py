@@ -171,6 +171,8 @@ class Simulation:
             m.initialize(self)
         self.schedule = Schedule()
         for m in model.modules:
+            if not m.updates:
+                continue   # nothing to do between steps (its force term runs in the step)
             trig = EverySeconds(m.interval_s) if m.interval_s else _EveryChunk()
             self.schedule.add(trig, self._module_action(m), name=m.name)
         if self.frozen:

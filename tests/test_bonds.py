@@ -211,7 +211,7 @@ def test_strength_draws_have_the_requested_mean_and_sd():
     assert abs(s.mean() - mean) < 4 * 0.1 * mean / math.sqrt(n)
     assert abs(s.std() - 0.1 * mean) < 4 * 0.1 * mean / math.sqrt(2 * n)
     wide = B.draw_strengths(n, mean, 1.0, seed=2)
-    assert wide.min() >= 0.0                      # negative draws are drawn again
+    assert wide.min() > 0.0                       # draws <= 0 are drawn again
     assert np.array_equal(B.draw_strengths(10, mean, 0.1, 5), B.draw_strengths(10, mean, 0.1, 5))
     assert np.all(B.draw_strengths(7, mean, 0.0, 0) == mean)
 
@@ -304,7 +304,7 @@ def test_a_model_without_bonds_allocates_no_bond_field(ti_cpu):
     assert not [t for t in sim.terms if t.name == "bonds"]
     bonded, mod = _sim([[0.0, 0.0], [D, 0.0], [2 * D + 5e-4, 0.0]], B.BondParams())
     f = bonded.s.fields()
-    assert f["bonds.i"].shape == (2,) and f["bonds.strength"].shape == (2,)
+    assert f["bonds.ij"].shape == (2,) and f["bonds.kr"].shape == (2,)
     assert mod.nbytes() == 2 * B.BYTES_PER_BOND
 
 

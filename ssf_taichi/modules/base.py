@@ -17,6 +17,9 @@ from __future__ import annotations
 class PhysicsModule:
     name = "base"
     moves_particles = False
+    #: False: the Simulation never calls `update` (a module whose work is all in its force
+    #: terms); every update refreshes the neighbour list, so idle updates cost a rebuild each
+    updates = True
 
     def build(self, sim) -> None:
         raise NotImplementedError

@@ -6,14 +6,15 @@ term (`BondForce`) to the DEM step. A scene without it allocates no bond field.
   grain pair whose surface gap |x_i - x_j| - r_i - r_j is <= `gap_m` (overlapping pairs
   included). Grain-geometry bonds are not made (the thesis bonds grains only).
 - Strength: F_t per bond ~ Normal(mean, sd_fraction x mean), drawn with numpy's default_rng(seed)
-  in bond order (pairs sorted by (i, j)); a negative draw is drawn again (a truncated normal).
+  in bond order (pairs sorted by (i, j)); a draw <= 0 is drawn again (a truncated normal).
 - Force (N, along the line of centres, attractive): F = F_t * gap / gap_m for 0 < gap <= gap_m,
   none at gap <= 0 (the normal contact law acts there), equal and opposite on the two grains, no
   torque. A bond whose gap exceeds gap_m at the start of a step breaks for good: its force is
   off from that step on, its breaking time (s) is recorded, and it never re-forms.
-- Per-bond state in Taichi fields (bonds.i, bonds.j int32, bonds.strength N, bonds.alive int32,
-  bonds.t_break s, -1 while alive), sized by the bonds created (exact when created at t = 0,
-  otherwise `capacity` or a packing bound); memory and cost are proportional to the bonds.
+- Per-bond state in Taichi fields (bonds.ij: the grain pair, int32; bonds.kr: k_b = F_t / gap_m
+  in N/m, negative once broken, and r_i + r_j in m; bonds.t_break s, -1 while alive), sized by
+  the bonds created (exact when created at t = 0, otherwise `capacity` or a packing bound);
+  memory (32 bytes per bond) and cost are proportional to the bonds.
 - Time step: the bond is a spring of stiffness k_b = F_t / gap_m; `dt_limit` returns t_b/50,
   t_b = pi sqrt(m_eff / k_b) the half period of a bonded pair at the strongest strength expected
   (mean + 4 sd), so the automatic dt (half of every limit) is at most t_b/100, like the contact
@@ -45,8 +46,8 @@ CLASS_RGB = np.array([[0.12, 0.33, 0.75],    # single
                       [0.85, 0.10, 0.10]])   # large (> 20)
 #: a strength this many sd above the mean bounds the bond stiffness used for the time step
 SD_BOUND = 4.0
-#: bytes of bond state per bond (i, j int32, strength real, alive int32, t_break float64)
-BYTES_PER_BOND = 4 + 4 + 8 + 4 + 8
+#: bytes of bond state per bond (i, j int32; k_b, r_i + r_j real; t_break float64)
+BYTES_PER_BOND = 4 + 4 + 8 + 8 + 8
 
 
 @dataclass(frozen=True)
@@ -110,14 +111,14 @@ def find_pairs(x: np.ndarray, radius: np.ndarray, gap_m: float) -> tuple[np.ndar
 
 
 def draw_strengths(n: int, mean: float, sd_fraction: float, seed: int) -> np.ndarray:
-    """n tensile strengths (N) ~ Normal(mean, sd_fraction mean), negative draws drawn again."""
+    """n tensile strengths (N) ~ Normal(mean, sd_fraction mean), draws <= 0 drawn again."""
     rng = np.random.default_rng(seed)
     sd = sd_fraction * mean
     out = rng.normal(mean, sd, n) if sd > 0 else np.full(n, float(mean))
-    bad = out < 0
+    bad = out <= 0
     while bad.any():
         out[bad] = rng.normal(mean, sd, int(bad.sum()))
-        bad = out < 0
+        bad = out <= 0
     return out
 
 
@@ -152,11 +153,11 @@ class BondForce(ForceTerm):
         super().bind(sim)
         s = self.s
         size = max(self.capacity, 1)
-        add = lambda name, dt: s.add("bonds", name, dt, size=size)  # noqa: E731
-        self.bi, self.bj = add("i", ti.i32), add("j", ti.i32)
-        self.strength = add("strength", s.real)
-        self.alive = add("alive", ti.i32)
-        self.t_break = add("t_break", ti.f64)
+        # two streams per bond (the bond loop is memory-bound): the grain pair, and (k_b, r_i + r_j)
+        # with k_b = F_t / gap_m in N/m, negative once broken
+        self.ij = s.add("bonds", "ij", ti.i32, 2, size=size)
+        self.kr = s.add("bonds", "kr", s.real, 2, size=size)
+        self.t_break = s.add("bonds", "t_break", ti.f64, size=size)
         self.nb = ti.field(ti.i32, ())
         self.count = 0
         self._gap = float(self.p.gap_m)
@@ -165,52 +166,53 @@ class BondForce(ForceTerm):
         return max(self.capacity, 1) * BYTES_PER_BOND
 
     def write(self, i: np.ndarray, j: np.ndarray, strength: np.ndarray) -> None:
-        """Store created bonds (host arrays) in the fields; all alive, t_break = -1."""
+        """Store created bonds (host arrays; strengths N, > 0) in the fields; all alive,
+        t_break = -1."""
         k = len(i)
         if k > self.capacity:
             raise SSFInputError(f"{k} bonds do not fit the bond capacity {self.capacity}; allowed: "
                                 f"capacity >= {k} (BondParams.capacity)")
         size = max(self.capacity, 1)
-
-        def pad(a, dtype, fill=0):
-            out = np.full(size, fill, dtype)
-            out[:k] = a
-            return out
-        self.bi.from_numpy(pad(i, np.int32))
-        self.bj.from_numpy(pad(j, np.int32))
-        self.strength.from_numpy(pad(strength, np.float64))
-        self.alive.from_numpy(pad(np.ones(k), np.int32))
-        self.t_break.from_numpy(pad(np.full(k, -1.0), np.float64, -1.0))
+        radius = self.s.radius.to_numpy()
+        i, j = np.asarray(i, np.int64), np.asarray(j, np.int64)
+        ij = np.zeros((size, 2), np.int32)
+        ij[:k, 0], ij[:k, 1] = i, j
+        kr = np.zeros((size, 2))
+        kr[:k, 0] = np.asarray(strength, float) / self._gap
+        kr[:k, 1] = radius[i] + radius[j]
+        tb = np.full(size, -1.0)
+        self.ij.from_numpy(ij)
+        self.kr.from_numpy(kr)
+        self.t_break.from_numpy(tb)
         self.nb[None] = k
         self.count = k
 
     @ti.func
     def apply(self, t, dt):
         s = self.s
-        n = self.s.n
-        inv_gap = 1.0 / self._gap
+        g = self._gap
         for k in range(self.nb[None]):
-            if self.alive[k]:
-                i = self.bi[k]
-                j = self.bj[k]
-                dx = s.x[i] - s.x[j]
-                dist = dx.norm()
-                gap = dist - s.radius[i] - s.radius[j]
-                if gap > self._gap:
-                    self.alive[k] = 0
+            kr = self.kr[k]
+            if kr[0] > 0:                                   # alive
+                ij = self.ij[k]
+                dx = s.x[ij[0]] - s.x[ij[1]]
+                d2 = dx.norm_sqr()
+                rs = kr[1]
+                if d2 > (rs + g) * (rs + g):                # gap beyond gap_m: breaks for good
+                    self.kr[k][0] = -kr[0]
                     self.t_break[k] = t
-                elif gap > 0:
-                    # attraction F_t gap / gap_m along n (from j to i): pulls i towards j
-                    fb = (self.strength[k] * gap * inv_gap / dist) * dx
-                    s.f[i] -= fb
-                    if j < n:
-                        s.f[j] += fb
+                elif d2 > rs * rs:                          # stretched: F_t gap / gap_m, attractive
+                    dist = ti.sqrt(d2)
+                    fb = (kr[0] * (dist - rs) / dist) * dx  # along n (from j to i)
+                    s.f[ij[0]] -= fb
+                    s.f[ij[1]] += fb
 
     def host(self) -> dict:
         """Host copies of the created bonds: i, j, strength (N), alive (bool), t_break (s)."""
         k = self.count
-        return dict(i=self.bi.to_numpy()[:k], j=self.bj.to_numpy()[:k],
-                    strength=self.strength.to_numpy()[:k], alive=self.alive.to_numpy()[:k] == 1,
+        ij = self.ij.to_numpy()[:k]
+        kr = self.kr.to_numpy()[:k]
+        return dict(i=ij[:, 0], j=ij[:, 1], strength=np.abs(kr[:, 0]) * self._gap, alive=kr[:, 0] > 0,
                     t_break=self.t_break.to_numpy()[:k])
 
 
@@ -259,6 +261,10 @@ class BondModule(PhysicsModule):
     def initialize(self, sim) -> None:
         if self.p.create_at_s == 0:
             self._create(*self._pairs)
+
+    @property
+    def updates(self) -> bool:
+        return self.p.create_at_s > 0       # created at t = 0: all the work is in the force term
 
     @property
     def interval_s(self) -> float | None:
