@@ -16,10 +16,8 @@ Each case times --steps steps from the same start state (best of --repeats), aft
 import argparse
 import dataclasses
 import json
-import time
 
-import taichi as ti
-
+from dem_throughput import time_steps  # same folder: the timing every benchmark here uses
 from ssf_taichi import runtime
 from ssf_taichi.engine import Simulation
 from ssf_taichi.scene import Context, load_scene, resolve_params
@@ -29,13 +27,7 @@ def _time(model, steps, repeats, lead_in):
     sim = Simulation(model)
     sim.warmup()
     sim.advance(lead_in)
-    best = float("inf")
-    for _ in range(repeats):
-        ti.sync()
-        t0 = time.perf_counter()
-        sim.advance(steps)
-        ti.sync()
-        best = min(best, (time.perf_counter() - t0) / steps)
+    best = time_steps(sim, steps, repeats)
     bonds = [m for m in model.modules if m.name == "bonds"]
     alive = int(bonds[0].bonds()["alive"].sum()) if bonds else 0
     return dict(grains=sim.n, s_per_step=best, steps_per_s=1 / best, ns_per_grain_step=1e9 * best / sim.n,

@@ -30,6 +30,19 @@ def _plt():
     return plt
 
 
+def _save(fig, ax, path, xlabel, ylabel, title, legend=False, equal=False):
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    if equal:
+        ax.set_aspect("equal")
+    if legend:
+        ax.legend(fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    fig.clf()
+
+
 def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thickness_m: float | None = None) -> dict:
     if traj.v is None:
         raise SSFInputError("the trajectory holds no velocities: record it with velocities "
@@ -55,13 +68,9 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     ax.plot(c, pct, "-", label=f"whole bed (mean {res['mean_speed_mm_s']:.3g} mm/s)")
     if top_mask.any():
         ax.plot(c, pct_top, "--", label=f"top {top * 1e3:.0f} mm (mean {res['mean_speed_top_mm_s']:.3g} mm/s)")
-    ax.set_xlabel("speed (mm/s)")
-    ax.set_ylabel("samples per 1 mm/s bin (%)")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("speed histogram (cf. thesis Fig. 4.7)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(pdir / "pept_speed_histogram.png", dpi=110)
+    _save(fig, ax, pdir / "pept_speed_histogram.png", "speed (mm/s)", "samples per 1 mm/s bin (%)",
+          "speed histogram (cf. thesis Fig. 4.7)", legend=True)
     plt.close(fig)
     m = pept.radial_velocity_map(x, v)
     rc = 0.5 * (m["rho_edges"][1:] + m["rho_edges"][:-1])
@@ -74,12 +83,8 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
         q = ax.quiver(sgn * R[ok] * 1e3, Z[ok] * 1e3, sgn * m["v_rho"][ok], m["v_z"][ok], sp[ok],
                       cmap="viridis", angles="xy", pivot="mid")
     fig.colorbar(q, ax=ax, label="speed in the (rho, z) plane (mm/s)")
-    ax.set_xlabel("radius, mirrored (mm)")
-    ax.set_ylabel("z (mm)")
-    ax.set_aspect("equal")
-    ax.set_title("radial velocity map, 7 x 7 mm cells (cf. thesis Fig. 4.8)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(pdir / "pept_radial_velocity.png", dpi=110)
+    _save(fig, ax, pdir / "pept_radial_velocity.png", "radius, mirrored (mm)", "z (mm)",
+          "radial velocity map, 7 x 7 mm cells (cf. thesis Fig. 4.8)", equal=True)
     plt.close(fig)
     lo, hi = x.reshape(-1, 3).min(0), x.reshape(-1, 3).max(0)
     occ = pept.occupancy(x, pept.CELL_M, lo, hi)
@@ -88,12 +93,8 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     e = occ["edges"]
     im = ax.pcolormesh(e[0] * 1e3, e[2] * 1e3, side.T, cmap="magma", shading="flat")
     fig.colorbar(im, ax=ax, label="fraction of samples (-)")
-    ax.set_xlabel("x (mm)")
-    ax.set_ylabel("z (mm)")
-    ax.set_aspect("equal")
-    ax.set_title("occupancy, side view (7 mm cells summed over y)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(pdir / "pept_occupancy.png", dpi=110)
+    _save(fig, ax, pdir / "pept_occupancy.png", "x (mm)", "z (mm)",
+          "occupancy, side view (7 mm cells summed over y)", equal=True)
     plt.close(fig)
     fig, axs = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
     for k in tracers:
