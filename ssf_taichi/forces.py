@@ -86,15 +86,20 @@ class _ContactTerm(ForceTerm):
         raise NotImplementedError
 
     @ti.func
-    def apply(self, t, dt):
+    def add_to_grain(self, i, fi, tqi, ov):
+        """Add a term's force and torque on grain i and track its deepest overlap."""
         s = self.s
-        for i in range(s.n):
+        s.f[i] += fi
+        if ti.static(s.rotation):
+            s.tq[i] += tqi
+        if ti.static(self.track_overlap):
+            s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    @ti.func
+    def apply(self, t, dt):
+        for i in range(self.s.n):
             fi, tqi, ov, _nt, _nv = self.scan(i, t, dt)
-            s.f[i] += fi
-            if ti.static(s.rotation):
-                s.tq[i] += tqi
-            if ti.static(self.track_overlap):
-                s.ov_track[i] = ti.max(s.ov_track[i], ov)
+            self.add_to_grain(i, fi, tqi, ov)
 
     @ti.func
     def stats(self, i, t, dt):
@@ -228,11 +233,7 @@ class PairContacts(_ContactTerm):
                 if ti.static(s.rotation):
                     s.tq[j] -= s.radius[j] * tn
             ov = ti.max(ov, ovk)
-        s.f[i] += fi
-        if ti.static(s.rotation):
-            s.tq[i] += tqi
-        if ti.static(self.track_overlap):
-            s.ov_track[i] = ti.max(s.ov_track[i], ov)
+        self.add_to_grain(i, fi, tqi, ov)
 
     @ti.func
     def apply(self, t, dt):

@@ -40,38 +40,46 @@ def _key(model, max_time_s, ke_per_grain_J, dt, kind: str = "settle") -> str:
     return h.hexdigest()[:20]
 
 
+def _cached(path: Path, compute) -> dict:
+    """The arrays stored at `path` (npz), or `compute()`'s dict of arrays, stored there
+    atomically (a truncated or unwritable cache file is simply recomputed / skipped)."""
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                return {k: z[k] for k in z.files}
+        except Exception:
+            pass
+    out = compute()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp.npz")
+        np.savez(tmp, **out)
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return out
+
+
 def settle(model, max_time_s: float = 1.0, ke_per_grain_J: float = 1e-9, check_s: float = 0.05,
            dt: float | None = None, cache_dir: Path | None = None, log=print,
            unsafe: bool = False) -> np.ndarray:
     from .engine import Simulation
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
-    key = _key(model, max_time_s, ke_per_grain_J, dt)
-    path = cache_dir / f"bed_{key}.npz"
-    if path.exists():
-        try:
-            return np.load(path)["x"]
-        except Exception:  # a truncated cache file is simply recomputed
-            pass
-    sim = Simulation(model, dt=dt, unsafe=unsafe)
-    steps = max(1, int(round(check_s / sim.dt)))
-    t_run = 0.0
-    ke = np.inf
-    while t_run < max_time_s:
-        sim.advance(steps)
-        t_run += steps * sim.dt
-        ke = sim.check()["kinetic_energy_J"] / max(model.n_grains, 1)
-        if ke < ke_per_grain_J:
-            break
-    log(f"settled {model.n_grains} grains in {t_run:.2f} s simulated (KE/grain {ke:.2e} J)")
-    x = sim.state()["x"]
-    try:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, x=x)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return x
+
+    def compute():
+        sim = Simulation(model, dt=dt, unsafe=unsafe)
+        steps = max(1, int(round(check_s / sim.dt)))
+        t_run = 0.0
+        ke = np.inf
+        while t_run < max_time_s:
+            sim.advance(steps)
+            t_run += steps * sim.dt
+            ke = sim.check()["kinetic_energy_J"] / max(model.n_grains, 1)
+            if ke < ke_per_grain_J:
+                break
+        log(f"settled {model.n_grains} grains in {t_run:.2f} s simulated (KE/grain {ke:.2e} J)")
+        return dict(x=sim.state()["x"])
+    return _cached(cache_dir / f"bed_{_key(model, max_time_s, ke_per_grain_J, dt)}.npz", compute)["x"]
 
 
 def premix(model, duration_s: float, dt: float | None = None, cache_dir: Path | None = None,
@@ -80,26 +88,14 @@ def premix(model, duration_s: float, dt: float | None = None, cache_dir: Path | 
     dict(x, v[, w]) of the grains at the end (m, m/s, rad/s); cached like `settle`."""
     from .engine import Simulation
     cache_dir = Path(cache_dir) if cache_dir else default_cache_dir()
-    path = cache_dir / f"premix_{_key(model, duration_s, 0.0, dt, kind='premix')}.npz"
-    if path.exists():
-        try:
-            with np.load(path) as z:
-                return {k: z[k] for k in z.files}
-        except Exception:  # a truncated cache file is simply recomputed
-            pass
-    sim = Simulation(model, dt=dt, unsafe=unsafe)
-    sim.run(duration_s)
-    st = sim.state()
-    out = {k: st[k] for k in ("x", "v", "w") if k in st}
-    log(f"premixed {model.n_grains} grains for {sim.t:.3g} s simulated")
-    try:
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **out)
-        os.replace(tmp, path)
-    except OSError:
-        pass
-    return out
+
+    def compute():
+        sim = Simulation(model, dt=dt, unsafe=unsafe)
+        sim.run(duration_s)
+        st = sim.state()
+        log(f"premixed {model.n_grains} grains for {sim.t:.3g} s simulated")
+        return {k: st[k] for k in ("x", "v", "w") if k in st}
+    return _cached(cache_dir / f"premix_{_key(model, duration_s, 0.0, dt, kind='premix')}.npz", compute)
 
 
 def layer_tags(x: np.ndarray, axis: int = -1) -> np.ndarray:

@@ -39,10 +39,11 @@ def classify(size_per_grain, small_max: int = SMALL_MAX) -> np.ndarray:
     return np.where(s <= 1, SINGLE, np.where(s <= small_max, SMALL, LARGE)).astype(np.int32)
 
 
-def aggregate_stats(n: int, i, j, small_max: int = SMALL_MAX) -> dict:
+def aggregate_stats(n: int, i, j, small_max: int = SMALL_MAX, labels=None) -> dict:
     """Fractions of grains that are single / in small / in large aggregates, the number of
-    small and large aggregates and the largest aggregate (grains)."""
-    label, size = components(n, i, j)
+    small and large aggregates and the largest aggregate (grains). `labels`: the (label, size)
+    of `components(n, i, j)` when the caller has them already."""
+    label, size = components(n, i, j) if labels is None else labels
     cls = classify(size, small_max)
     if n == 0:
         return dict(frac_single=float("nan"), frac_small=float("nan"), frac_large=float("nan"),

@@ -106,11 +106,12 @@ def top_region(x, thickness: float, cell: float = CELL_M) -> np.ndarray:
     return out
 
 
-def summary(t, x, v, omega: float, tracers, top_thickness: float) -> dict:
+def summary(t, x, v, omega: float, tracers, top_thickness: float, top=None) -> dict:
     """Numbers of the PEPT analysis: mean speeds (mm/s) of the whole bed and of the top region,
-    the tracers' dominant z frequency (Hz) and period (s) next to the blade's."""
+    the tracers' dominant z frequency (Hz) and period (s) next to the blade's. `top`: the
+    `top_region(x, top_thickness)` mask when the caller has it already."""
     s = speeds_mm_s(v)
-    top = top_region(x, top_thickness)
+    top = top_region(x, top_thickness) if top is None else top
     freqs = [dominant_frequency(t, np.asarray(x)[:, k, 2]) for k in tracers]
     fin = [q for q in freqs if np.isfinite(q)]
     f_med = float(np.median(fin)) if fin else float("nan")

@@ -55,9 +55,9 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     out = Path(out_dir)
     pdir = out / "plots"
     pdir.mkdir(parents=True, exist_ok=True)
-    res = pept.summary(t, x, v, omega, tracers, top)
-    edges, pct = pept.speed_histogram(v)
     top_mask = pept.top_region(x, top)
+    res = pept.summary(t, x, v, omega, tracers, top, top_mask)
+    edges, pct = pept.speed_histogram(v)
     _e, pct_top = pept.speed_histogram(v[top_mask]) if top_mask.any() else (edges, np.zeros(len(edges) - 1))
     res["speed_histogram_pct"] = pct.tolist()
     res["speed_histogram_top_pct"] = pct_top.tolist()

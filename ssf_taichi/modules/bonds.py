@@ -293,9 +293,8 @@ class BondModule(PhysicsModule):
         evaluation outside the step, compute_forces, may break bonds too)."""
         b = self.bonds()
         live = b["alive"]
-        st = aggregate_stats(sim.n, b["i"][live], b["j"][live])
-        _lab, size = components(sim.n, b["i"][live], b["j"][live])
-        return b, st, size
+        lab = components(sim.n, b["i"][live], b["j"][live])
+        return b, aggregate_stats(sim.n, b["i"][live], b["j"][live], labels=lab), lab[1]
 
     def metrics(self, sim) -> dict:
         b, st, _size = self._aggregates(sim)
