@@ -18,6 +18,7 @@ Case families, one file each, registering themselves in `common.CASES`:
   friction.py    tangential viscous friction stability of a touching spinning cluster,
   stiffness.py   settled bed and drum mixing at k_n x1, x4, x16 (full: x64),
   bonds.py       breaking time of a bond pulled at constant speed against dt,
+  darcy.py       gas pressure solver: Jacobi vs AMG-CG, true error vs wall time and work, M = 16-256,
   modules.py     heat exchange against the heat step and precision; water balance over a long
                  run (each skipped if its module, ssf_taichi.modules.heat / .water, is absent).
 A new case is a function `fn(ctx) -> common.case_result(...)` decorated with
@@ -34,7 +35,7 @@ from datetime import datetime
 from pathlib import Path
 
 from .common import CASES, CaseSkipped, VerifyContext
-from . import bonds, collisions, friction, guards, integrator, modules, stiffness  # noqa: F401  (register cases)
+from . import bonds, collisions, darcy, friction, guards, integrator, modules, stiffness, twophase  # noqa: F401  (register cases)
 from .report import write_report
 
 __all__ = ["run_verify", "CASES", "default_out_dir"]
