@@ -14,7 +14,8 @@ wall, grow (Ratkowsky, logistic), consume O2, produce heat and water, and evapor
 `optimum=true` holds every grain at T_bed (the thesis' optimum-temperature run).
 Reports: metrics ssf_* (O2 uptake of the drum in mol/h, bed and sensor temperatures, outlet air,
 moisture, biomass); plots o2_uptake.png (Fig. 7.4), temperatures.png (Fig. 7.5), outlet.png,
-maps.png at `snapshot_hours` (Fig. 7.6); frames coloured by grain temperature; summary
+maps.png at `snapshot_hours` (Fig. 7.6) and the same maps every `maps_every` hours as
+maps/frames and maps/movie.mp4; frames (movie.mp4) coloured by grain temperature; summary
 results.ssf (O2 uptake at 40 and 48 h and its ratio to the optimum, biomass yield at 45 h,
 energy/water/oxygen balance closures). Scale-up (Figs. 7.7-7.8): `benchmarks/ssf_scaleup.py`.
 """
@@ -63,12 +64,14 @@ PARAMS = [
     Param("optimum", False, "-", "hold every grain at T_bed (the thesis' optimum-temperature run)"),
     Param("sample", 600.0, "s", "interval of the module's series (and of the frozen bed's steps)", lo=1.0, hi=36000.0),
     Param("snapshot_hours", "20,30,40,45", "h", "hours at which maps are stored (Fig. 7.6)"),
+    Param("maps_every", 1.0, "h", "interval of the maps movie (maps/movie.mp4); 0 = none", lo=0.0, hi=1000.0),
     Param("sensor_depths", "0.02,0.04,0.06", "m", "temperature sensors below the bed surface on the vertical x = 0"),
 ]
-DEFAULT_RUN = {"duration_s": 45 * 3600.0}
+DEFAULT_RUN = {"duration_s": 48 * 3600.0}   # the thesis mixed the bed after about 48 h
 #: small, fast variant used by the scene smoke test (tests/test_scenes.py)
 SMOKE_TEST = {"set": {"diameter": 0.1, "n_particles": 120, "settle_time": 0.2, "premix_rotations": 0.0,
-                      "M": 16, "sample": 300.0, "snapshot_hours": "0.5", "sensor_depths": "0.01"},
+                      "M": 16, "sample": 300.0, "snapshot_hours": "0.5", "sensor_depths": "0.01",
+                      "maps_every": 0.5},
               "duration_s": 3600.0}
 
 
@@ -105,7 +108,7 @@ def build(p, ctx):
     params = TwoPhaseParams(drum_radius_m=R, T_init_K=p["T_bed"] + ZERO_C_K, T_wall_K=p["T_wall"] + ZERO_C_K,
                             gas=gas, growth=GrowthParams() if p["growth"] else None, method=p["method"],
                             tol=p["tol"], dt_max_s=p["dt_max"], sample_s=p["sample"], isothermal=p["optimum"],
-                            snapshot_hours=hours, sensors=sensors)
+                            snapshot_hours=hours, maps_every_h=p["maps_every"], sensors=sensors)
     module = TwoPhaseModule(params, T_opt_K=p["T_bed"] + ZERO_C_K)
     b.add_module(module)
     b.info["title"] = f"ssf_drum D={D} m, {p['aeration']} h:L/min"

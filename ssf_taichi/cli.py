@@ -59,6 +59,8 @@ def build_parser() -> argparse.ArgumentParser:
     vf.add_argument("--quick", action="store_true", help="a short sweep (a couple of minutes)")
     vf.add_argument("--out", help="output folder (default outputs/verify-<timestamp>)")
     vf.add_argument("--arch", choices=("cpu", "cuda", "vulkan"), default="cpu")
+    vf.add_argument("--case", action="append", metavar="NAME",
+                    help="run only this case (repeatable), e.g. --case darcy --case twophase")
     pp = sub.add_parser("pept", help="rerun the PEPT-style flow analysis on a stored mixer trajectory",
                         description="PEPT-style analysis (speed histograms, radial velocity map, occupancy, "
                                     "tracer traces) of RUN_DIR/trajectory.npz, without the DEM. Example: "
@@ -103,8 +105,9 @@ def main(argv=None) -> int:
             return 0
         if args.command == "verify":
             from .verify import run_verify
-            run_verify(quick=args.quick, out_dir=args.out, arch=args.arch)
-            return 0
+            rep = run_verify(quick=args.quick, out_dir=args.out, arch=args.arch, cases=args.case)
+            failed = [n for n, c in rep["cases"].items() if c.get("status") == "failed"]
+            return 1 if failed else 0   # a failed case is a failed verification
     except SSFInputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -178,3 +178,17 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
     # Fr = omega^2 R / g at 0.5 rpm, R 0.075 m: (0.05236 1/s)^2 x 0.075 m / 9.81 = 2.096e-5 (hand value)
     assert s["results"]["froude"] == pytest.approx(2.096e-5, rel=1e-3)
     assert s["results"]["top_area_volume_ratio_per_m"] > 0
+
+
+def test_verify_case_selection_and_exit_status(capsys, isolated, monkeypatch):
+    """`verify --case` runs only the named cases; an unknown case exits 2 naming the allowed ones;
+    a failed case makes verify exit 1 (not 0)."""
+    code, out, err = run_main(capsys, "verify", "--case", "nosuch", "--out", str(isolated / "v0"))
+    assert code == 2 and "unknown verify case(s) nosuch" in err and "darcy" in err and "twophase" in err
+    from ssf_taichi.verify import common
+    monkeypatch.setitem(common.CASES, "broken", common.Case("broken", "always fails",
+                                                            lambda ctx: 1 / 0, order=0))
+    code, out, err = run_main(capsys, "verify", "--case", "broken", "--out", str(isolated / "v1"))
+    assert code == 1 and "FAILED cases: broken" in out
+    rep = json.loads((isolated / "v1" / "report.json").read_text())
+    assert list(rep["cases"]) == ["broken"] and rep["cases"]["broken"]["status"] == "failed"

@@ -100,6 +100,29 @@ def test_metabolic_heat_warms_an_adiabatic_grain(ti_cpu):
     assert s.state()["T"][0] - T0 == pytest.approx(ro2 * GR.dH_o_J_kg / Cp * dt, rel=2e-3, abs=0)
 
 
+def test_midpoint_rk2_is_second_order_at_fixed_steps(ti_cpu):
+    """Steps held at dt_max (tol so loose that every step is accepted): halving the step divides
+    the biomass error by ~4 (midpoint RK2; Euler would give 2)."""
+    errs = []
+    for dt in (3600.0, 1800.0):
+        p = TwoPhaseParams(tol=0.5, dt_max_s=dt, dt_init_s=dt, isothermal=True, **NOGAS)
+        s = _solver(p, 1)
+        s.set_state(307.15, p.X_w0_kg, p.C_s0_kg, GR.X0_kg)
+        s.advance_to(36 * 3600.0, 0.0, p.T_wall_K)
+        assert s.counters()["rejected"] == 0
+        errs.append(abs(s.state()["X"][0] / GR.logistic(36 * 3600.0, GR.mu_max(307.15)) - 1))
+    assert 3.5 < errs[0] / errs[1] < 4.5
+
+
+def test_physical_constants():
+    assert psat_Pa(298.15) == pytest.approx(3169.0, rel=3e-3)      # steam tables: 3.169 kPa at 25 degC
+    assert psat_Pa(313.15) == pytest.approx(7384.0, rel=3e-3)      # 7.384 kPa at 40 degC
+    g = GasParams()
+    C_in = 3169.0 * 0.018 / (8.314 * 298.15)                       # saturated at 25 degC, kg/m^3
+    assert g.C_in == pytest.approx(C_in, rel=3e-3)
+    assert g.cp_gas == pytest.approx(1005.0 + C_in / 1.14 * 1857.0, rel=1e-4)   # Eq. 4b
+
+
 # -- conduction and wall (the heat module's law, Eq. 8) ---------------------------------------
 
 def test_contact_conduction_uses_alpha_of_T_and_conserves_heat(ti_cpu):
@@ -214,7 +237,7 @@ def test_quasi_steady_gas_agrees_with_the_explicit_method(ti_cpu):
 
 
 def test_module_outputs_and_snapshots(ti_cpu, tmp_path):
-    sim, m = _small_bed_module(hours=(0.5,), tol=1e-3)
+    sim, m = _small_bed_module(hours=(0.5,), tol=1e-3, p_kw=dict(maps_every_h=0.5))
     m.advance(3600.0)
     row = m.metrics(sim)
     assert row["ssf_time_h"] == pytest.approx(1.0)
@@ -224,9 +247,40 @@ def test_module_outputs_and_snapshots(ti_cpu, tmp_path):
     assert m.snapshots[0]["gas_T_C"].shape == (16, 16)
     from ssf_taichi.twophase.plots import write_plots
     paths = write_plots(m, tmp_path)
-    assert (tmp_path / "plots" / "maps.png").stat().st_size > 1000 and len(paths) == 5
+    assert (tmp_path / "plots" / "maps.png").stat().st_size > 1000 and len(paths) == 6
+    assert [f["hour"] for f in m.map_frames] == pytest.approx([0.0, 0.5, 1.0])
+    assert len(list((tmp_path / "maps" / "frames").glob("*.png"))) == 3
+    assert (tmp_path / "maps" / "movie.mp4").stat().st_size > 1000
     summ = m.summary(sim)
     assert summ["grid"]["M"] == 16 and summ["pressure"]["residual"] < 1e-9
+
+
+def test_mass_transfer_scales_with_the_root_of_the_velocity(ti_cpu):
+    """Eq. 6: k = k(v1) sqrt(v2 / v1): four times the aeration doubles k in every cell; 'none'
+    keeps k_ref; the bed-mean velocity of 'mean' is the mean of the local ones."""
+    sim, m = _small_bed_module(aeration="0:1")
+    k1 = m.solver.k_cell.copy()
+    m.solver.set_aeration(4 * m.solver.Q)
+    assert m.solver.k_cell == pytest.approx(2 * k1, rel=1e-12, abs=0)
+    sim, m = _small_bed_module(aeration="0:1", k_scaling="none")
+    assert np.all(m.solver.k_cell == m.p.gas.k_ref_m_s)
+    v = m.solver.Q * m.solver.v_unit[m.solver.counts > 0]
+    sim, mm = _small_bed_module(aeration="0:1", k_scaling="mean")
+    assert mm.solver.k_cell[0] == pytest.approx(0.00492 * math.sqrt(v.mean() / 0.04), rel=1e-12)
+
+
+def test_slab_stands_for_L_over_dp_slabs(ti_cpu):
+    """Eq. 4c: a gas cell is one grain thick; drum aeration enters the slab times d_p / L, and
+    the drum's O2 uptake is the slab's times L / d_p."""
+    sim, m = _small_bed_module(aeration="0:6")
+    g = m.grid
+    assert g.volume_m3 == pytest.approx(m.d_p * (2 * 0.05 / 16) ** 2, rel=1e-12)
+    assert m.aeration_slab(0.0) == pytest.approx(6 / 60e3 * m.d_p / 0.4, rel=1e-12)
+    assert m.solver.Q == pytest.approx(m.aeration_slab(0.0), rel=1e-12)
+    o2 = m.solver.rates()["o2_kg"]
+    assert m.series[-1]["o2_mol_h"] == pytest.approx(o2 * 0.4 / m.d_p / 0.032 * 3600, rel=1e-12)
+    inflow = m.solver.Q * m.solver.qin.to_numpy().sum()
+    assert inflow == pytest.approx(m.solver.Q, rel=1e-12)
 
 
 def test_aeration_schedule_changes_the_flow_at_its_time(ti_cpu):

@@ -18,7 +18,8 @@ L/min of the drum, O2 uptake in mol/h of the drum. Outputs:
             every grain at T_opt), biomass yield at 45 h, balance closures, solver counters,
             step size against the explicit stability bound, pressure solve, timing;
   plots     o2_uptake.png, temperatures.png, outlet.png, maps.png (Fig. 7.6 style, one row per
-            snapshot hour), and snapshots.npz (the maps' data).
+            snapshot hour), snapshots.npz (the maps' data), and with maps_every_h > 0 the same
+            maps every so many hours as maps/frames/*.png and maps/movie.mp4.
 """
 import math
 import time
@@ -86,6 +87,7 @@ class TwoPhaseModule(PhysicsModule):
         self.t_start = sim.t
         self.series = []
         self.snapshots = []
+        self.map_frames = [self._snapshot(sim.t)] if p.maps_every_h > 0 else []
         self.wall_s = 0.0
         self.E0 = self._stored()
         self._record(sim.t)
@@ -109,13 +111,22 @@ class TwoPhaseModule(PhysicsModule):
         if p.gas is not None:
             stops.update(p.gas.aeration.breakpoints(s.t, t_end))
         snaps = [h * 3600.0 for h in p.snapshot_hours if s.t < h * 3600.0 <= t_end + 1e-9]
-        stops.update(snaps)
+        frames = []
+        if p.maps_every_h > 0:
+            step = p.maps_every_h * 3600.0
+            k = math.floor(s.t / step + 1e-9) + 1
+            while k * step <= t_end + 1e-9:
+                frames.append(k * step)
+                k += 1
+        stops.update(snaps + frames)
         for ts in sorted(stops) + [t_end]:
             if ts <= s.t:
                 continue
             s.advance_to(ts, self.aeration_slab(s.t), p.T_wall_K)
             if any(abs(ts - h) < 1e-6 for h in snaps):
-                self._snapshot(ts)
+                self.snapshots.append(self._snapshot(ts))
+            if any(abs(ts - h) < 1e-6 for h in frames):
+                self.map_frames.append(self._snapshot(ts))
         self.wall_s += time.perf_counter() - t0
         self._record(s.t)
 
@@ -193,14 +204,14 @@ class TwoPhaseModule(PhysicsModule):
                        ssf_aeration_L_min=r["aeration_L_min"])
         return out
 
-    def _snapshot(self, t: float) -> None:
+    def _snapshot(self, t: float) -> dict:
         st = self.solver.state()
         snap = dict(hour=t / 3600.0, T_C=st["T"] - ZERO_C_K, moisture=st["X_w"] / st["C_s"], X_mg=st["X"] * 1e6)
         if self.p.gas is not None:
             g = self.solver.gas()
             snap["gas_T_C"] = self.grid.to_map(g["T"] - ZERO_C_K)
             snap["gas_C"] = self.grid.to_map(g["C"])
-        self.snapshots.append(snap)
+        return snap
 
     def at_hours(self, key: str, hours) -> list:
         """Linear interpolation of a series column at the given hours (NaN outside the run)."""

@@ -251,7 +251,8 @@ class TwoPhaseParams:
     error per step relative to the scales (1 K; C_s0; X_w0; X_max; the inlet vapour);
     dt_init_s (thesis 1e-3 s), dt_max_s; sample_s: interval between module updates (s).
     wall_exchange: conduction from the mantle; isothermal: grain temperatures held (the thesis'
-    optimum-temperature run); snapshot_hours: when maps are stored; sensors: ((name, (x, z)), ...)
+    optimum-temperature run); snapshot_hours: when maps are stored (maps.png); maps_every_h: the
+    interval of the maps movie (0: none); sensors: ((name, (x, z)), ...)
     m, a sensor reads the mean of the grains within one diameter.
     drum_radius_m, centre: the drum (m, the mantle's frame)."""
     drum_radius_m: float = 0.15
@@ -274,13 +275,14 @@ class TwoPhaseParams:
     wall_exchange: bool = True
     isothermal: bool = False        # grains held at their temperature (the thesis' optimum run)
     snapshot_hours: tuple = ()
+    maps_every_h: float = 0.0
     sensors: tuple = ()
 
     def __post_init__(self):
         _check(self, "drum_radius_m", lo=0.0, lo_open=True)
         for n in ("a_p_m2", "cp_s", "cp_w", "C_s0_kg", "dt_init_s", "dt_max_s", "sample_s", "tol"):
             _check(self, n, lo=0.0, lo_open=True)
-        for n in ("dH_v_J_kg", "X_w0_kg"):
+        for n in ("dH_v_J_kg", "X_w0_kg", "maps_every_h"):
             _check(self, n, lo=0.0)
         for n in ("T_init_K", "T_wall_K"):
             _check(self, n, lo=ANTOINE_RANGE_K[0], hi=ANTOINE_RANGE_K[1])

@@ -12,7 +12,7 @@ import numpy as np
 from ..modules.history import ZERO_C_K
 
 
-def write_plots(m, run_dir) -> list:
+def write_plots(m, run_dir, movie: str = "mp4") -> list:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -68,19 +68,33 @@ def write_plots(m, run_dir) -> list:
         np.savez_compressed(Path(run_dir) / "snapshots.npz", hours=np.array([s["hour"] for s in m.snapshots]),
                             x=m.x, radius=m.r, **arrays)
         paths.append(Path(run_dir) / "snapshots.npz")
+    if m.map_frames and movie != "none":
+        paths.append(_maps_movie(m, Path(run_dir), plt, movie))
     return paths
 
 
-def _maps(m, path, plt):
-    snaps = m.snapshots
-    cols = (["gas_T_C"] if m.p.gas is not None else []) + ["T_C", "moisture", "X_mg"]
-    titles = {"gas_T_C": "gas T (degC)", "T_C": "grain T (degC)", "moisture": "X_w/C_s (kg/kg)",
-              "X_mg": "biomass (mg/grain)"}
-    fig, axes = plt.subplots(len(snaps), len(cols), figsize=(3.0 * len(cols), 2.3 * len(snaps)), squeeze=False)
+TITLES = {"gas_T_C": "gas T (degC)", "T_C": "grain T (degC)", "moisture": "X_w/C_s (kg/kg)",
+          "X_mg": "biomass (mg/grain)"}
+
+
+def _columns(m):
+    return (["gas_T_C"] if m.p.gas is not None else []) + ["T_C", "moisture", "X_mg"]
+
+
+def _limits(snaps, cols):
     lim = {}
     for k in cols:
         vals = np.concatenate([np.ravel(s[k])[np.isfinite(np.ravel(s[k]))] for s in snaps])
         lim[k] = (float(vals.min()), float(max(vals.max(), vals.min() + 1e-9)))
+    return lim
+
+
+def _maps(m, path, plt, snaps=None, lim=None):
+    """One row per snapshot: gas T, grain T, moisture, biomass (shared colour limits)."""
+    snaps = m.snapshots if snaps is None else snaps
+    cols = _columns(m)
+    fig, axes = plt.subplots(len(snaps), len(cols), figsize=(3.0 * len(cols), 2.3 * len(snaps)), squeeze=False)
+    lim = lim or _limits(snaps, cols)
     R = m.p.drum_radius_m
     zmax = float(m.x[:, 1].max() + m.d_p)
     for r, s in enumerate(snaps):
@@ -95,12 +109,30 @@ def _maps(m, path, plt):
             ax.add_patch(plt.Circle((0, 0), R, fill=False, lw=0.5))
             ax.set(xlim=(-R, R), ylim=(-R, min(R, zmax + 0.02)), aspect="equal", xticks=[], yticks=[])
             if r == 0:
-                ax.set_title(titles[k], fontsize=9)
+                ax.set_title(TITLES[k], fontsize=9)
             if c == 0:
                 ax.set_ylabel(f"{s['hour']:g} h")
             fig.colorbar(im, ax=ax, shrink=0.7)
-    fig.suptitle("gas and grain fields (Fig. 7.6 style)")
+    fig.suptitle("gas and grain fields (Fig. 7.6 style)" if len(snaps) > 1 else f"t = {snaps[0]['hour']:.1f} h")
     return _save(fig, path)
+
+
+def _maps_movie(m, run_dir, plt, movie):
+    """The maps every maps_every_h hours as frames (maps/frames/*.png) and a movie."""
+    import imageio.v2 as imageio
+    from ..io.movie import FrameWriter
+    lim = _limits(m.map_frames, _columns(m))
+    tmp = run_dir / "maps" / "_frame.png"
+    tmp.parent.mkdir(parents=True, exist_ok=True)
+    w = FrameWriter(run_dir / "maps", movie=movie, fps=6)
+    try:
+        for snap in m.map_frames:
+            _maps(m, tmp, plt, snaps=[snap], lim=lim)
+            w.write(np.asarray(imageio.imread(tmp))[..., :3])
+    finally:
+        path = w.close()
+        tmp.unlink(missing_ok=True)
+    return path
 
 
 def _save(fig, path):
