@@ -123,6 +123,36 @@ def test_physical_constants():
     assert g.cp_gas == pytest.approx(1005.0 + C_in / 1.14 * 1857.0, rel=1e-4)   # Eq. 4b
 
 
+def test_slab_stands_for_L_over_dp_slabs(ti_cpu):
+    """Eq. 4c: a gas cell is one grain thick; drum aeration enters the slab times d_p / L, and
+    the drum's O2 uptake is the slab's times L / d_p."""
+    sim, m = _small_bed_module(aeration="0:6")
+    g = m.grid
+    assert g.volume_m3 == pytest.approx(m.d_p * (2 * m.p.drum_radius_m / 16) ** 2, rel=1e-12)
+    assert m.aeration_slab(0.0) == pytest.approx(6 / 60e3 * m.d_p / 0.4, rel=1e-12)
+    assert m.solver.Q == pytest.approx(m.aeration_slab(0.0), rel=1e-12)
+    o2 = m.solver.rates()["o2_kg"]
+    assert m.series[-1]["o2_mol_h"] == pytest.approx(o2 * 0.4 / m.d_p / 0.032 * 3600, rel=1e-12)
+    inflow = m.solver.Q * m.solver.qin.to_numpy().sum()
+    assert inflow == pytest.approx(m.solver.Q, rel=1e-12)
+
+
+
+def test_mass_transfer_scales_with_the_root_of_the_velocity(ti_cpu):
+    """Eq. 6: k = k(v1) sqrt(v2 / v1): four times the aeration doubles k in every cell; 'none'
+    keeps k_ref; the bed-mean velocity of 'mean' is the mean of the local ones."""
+    sim, m = _small_bed_module(aeration="0:1")
+    k1 = m.solver.k_cell.copy()
+    m.solver.set_aeration(4 * m.solver.Q)
+    assert m.solver.k_cell == pytest.approx(2 * k1, rel=1e-12, abs=0)
+    sim, m = _small_bed_module(aeration="0:1", k_scaling="none")
+    assert np.all(m.solver.k_cell == m.p.gas.k_ref_m_s)
+    v = m.solver.Q * m.solver.v_unit[m.solver.counts > 0]
+    sim, mm = _small_bed_module(aeration="0:1", k_scaling="mean")
+    assert mm.solver.k_cell[0] == pytest.approx(0.00492 * math.sqrt(v.mean() / 0.04), rel=1e-12)
+
+
+
 # -- conduction and wall (the heat module's law, Eq. 8) ---------------------------------------
 
 def test_contact_conduction_uses_alpha_of_T_and_conserves_heat(ti_cpu):
@@ -228,11 +258,16 @@ def test_quasi_steady_gas_agrees_with_the_explicit_method(ti_cpu):
         m.advance(1800.0)
         out[method] = (m.solver.state(), m.solver.gas(), m.solver.counters())
     (se, ge, ce), (sq, gq, cq) = out["explicit"], out["qss"]
-    # the quasi-steady error: the gas lags by tau_gas ~ 0.02 s, i.e. tau_gas dT/dt (~0.02 K/s in the
-    # inlet's start-up) of gas temperature, felt by the grain over the transient (~200 s): ~1e-3 K
-    assert 0.5 < np.ptp(se["T"]) and np.abs(se["T"] - sq["T"]).max() < 1e-2
+    # the quasi-steady error is the gas' own storage: its heat lags by tau_gas ~ 0.02 s (~1e-3 K
+    # in the inlet's start-up), and the change of its vapour content, at most all of it, is
+    # evaporated instead of stored: bounded by the latent heat of the gas' vapour over the grains
+    # (~0.02 K here)
+    Cp = (TwoPhaseParams().C_s0_kg * 2300 + TwoPhaseParams().X_w0_kg * 4184)
+    g = m.p.gas
+    bound = g.porosity * m.grid.volume_m3 * ge["C"].sum() * 2.5e6 / (m.n * Cp)
+    assert 0.5 < np.ptp(se["T"]) and np.abs(se["T"] - sq["T"]).max() < max(bound, 2e-3)
     assert np.abs(se["X_w"] / sq["X_w"] - 1).max() < 1e-4
-    assert np.abs(ge["T"] - gq["T"]).max() < 1e-2
+    assert np.abs(ge["T"] - gq["T"]).max() < max(bound, 2e-3)
     assert cq["steps"] * 20 < ce["steps"]      # the point of the quasi-steady gas
 
 
@@ -253,34 +288,6 @@ def test_module_outputs_and_snapshots(ti_cpu, tmp_path):
     assert (tmp_path / "maps" / "movie.mp4").stat().st_size > 1000
     summ = m.summary(sim)
     assert summ["grid"]["M"] == 16 and summ["pressure"]["residual"] < 1e-9
-
-
-def test_mass_transfer_scales_with_the_root_of_the_velocity(ti_cpu):
-    """Eq. 6: k = k(v1) sqrt(v2 / v1): four times the aeration doubles k in every cell; 'none'
-    keeps k_ref; the bed-mean velocity of 'mean' is the mean of the local ones."""
-    sim, m = _small_bed_module(aeration="0:1")
-    k1 = m.solver.k_cell.copy()
-    m.solver.set_aeration(4 * m.solver.Q)
-    assert m.solver.k_cell == pytest.approx(2 * k1, rel=1e-12, abs=0)
-    sim, m = _small_bed_module(aeration="0:1", k_scaling="none")
-    assert np.all(m.solver.k_cell == m.p.gas.k_ref_m_s)
-    v = m.solver.Q * m.solver.v_unit[m.solver.counts > 0]
-    sim, mm = _small_bed_module(aeration="0:1", k_scaling="mean")
-    assert mm.solver.k_cell[0] == pytest.approx(0.00492 * math.sqrt(v.mean() / 0.04), rel=1e-12)
-
-
-def test_slab_stands_for_L_over_dp_slabs(ti_cpu):
-    """Eq. 4c: a gas cell is one grain thick; drum aeration enters the slab times d_p / L, and
-    the drum's O2 uptake is the slab's times L / d_p."""
-    sim, m = _small_bed_module(aeration="0:6")
-    g = m.grid
-    assert g.volume_m3 == pytest.approx(m.d_p * (2 * 0.05 / 16) ** 2, rel=1e-12)
-    assert m.aeration_slab(0.0) == pytest.approx(6 / 60e3 * m.d_p / 0.4, rel=1e-12)
-    assert m.solver.Q == pytest.approx(m.aeration_slab(0.0), rel=1e-12)
-    o2 = m.solver.rates()["o2_kg"]
-    assert m.series[-1]["o2_mol_h"] == pytest.approx(o2 * 0.4 / m.d_p / 0.032 * 3600, rel=1e-12)
-    inflow = m.solver.Q * m.solver.qin.to_numpy().sum()
-    assert inflow == pytest.approx(m.solver.Q, rel=1e-12)
 
 
 def test_aeration_schedule_changes_the_flow_at_its_time(ti_cpu):
@@ -377,3 +384,22 @@ def test_cli_refuses_a_coarse_grid_with_status_2(ssf_cache, tmp_path):
     assert r.returncode == 2, r.stderr[-2000:]
     assert "gas grid M = 4 is too coarse" in r.stderr + r.stdout
     assert "Traceback" not in r.stderr
+
+
+def test_fine_grid_bed_has_no_headspace_inside():
+    """Cells smaller than a grain: the voids between grains are bed, not outlet (the bed's cells
+    form one region with no headspace cell enclosed by it), and the grid still finds the inlet."""
+    from scipy.ndimage import label
+    from ssf_taichi.fill import hex_in_circle
+    from ssf_taichi.twophase.darcy import BED, HEADSPACE, INLET
+    from ssf_taichi.twophase.grid import GasGrid
+    x = hex_in_circle(0.15, 1137, 4.9e-3, rng=np.random.default_rng(0))
+    for M in (32, 128):
+        g = GasGrid.build(x, 4.9e-3, 0.15, GasParams(M=M))
+        bed = (g.kind == BED) | (g.kind == INLET)
+        assert label(bed)[1] == 1
+        head = g.kind == HEADSPACE
+        lab, n = label(head)
+        assert n == 1          # one headspace region above the bed: none trapped in it
+        area = bed.sum() * g.width_m ** 2
+        assert area == pytest.approx(1137 * 4.9e-3 ** 2 * 1.04 ** 2 * math.sqrt(3) / 2, rel=0.25)

@@ -5,7 +5,10 @@ Contract: `GasGrid.build(x, d_p, R, gas)` with grain centres x (N, 2) m in the d
 drum centred at the origin), the slab thickness d_p (m, one grain), drum radius R (m) and a
 GasParams returns a GasGrid:
   kind (M, M) int8   darcy.OUTSIDE (cell centre outside the drum), BED (holds a grain centre,
-                     or is a hole enclosed by such cells), HEADSPACE (inside, not bed; P = 0),
+                     or, on grids finer than two diameters, its centre lies inside a grain, or it
+                     is a hole enclosed by such cells, or a pocket of inside cells cut off from the
+                     largest one, e.g. between the bed and the wall), HEADSPACE (the largest
+                     connected region of the other inside cells; P = 0),
                      INLET (the pipe: `inlet_cells`^2 bed cells at `inlet_xz_m`, default the
                      bed's centroid);
   cell_of (N,)       flat index i * M + j of every grain's cell (a grain whose centre falls in an
@@ -67,7 +70,7 @@ class GasGrid:
 
     @staticmethod
     def build(x, d_p: float, R: float, gas) -> "GasGrid":
-        from scipy.ndimage import binary_fill_holes
+        from scipy.ndimage import binary_fill_holes, label
         x = np.asarray(x, float)
         M = gas.M
         w = 2 * R / M
@@ -90,7 +93,15 @@ class GasGrid:
             ij[out] = _cells(x[out] - u * w * (1 + _ + 1e-9), R, w, M)
         bed = np.zeros((M, M), bool)
         bed[ij[:, 0], ij[:, 1]] = True
+        if w < 2 * d_p:      # fine grids: also the cells whose centre a grain covers
+            from scipy.spatial import cKDTree
+            dist, _ = cKDTree(x).query(np.stack([cx.ravel(), cz.ravel()], 1))
+            bed |= (dist <= 0.5 * d_p).reshape(M, M)
         bed = binary_fill_holes(bed) & inside
+        head, n_head = label(inside & ~bed)
+        if n_head > 1:       # pockets between the bed and the wall, voids: bed; the largest is the headspace
+            sizes = np.bincount(head.ravel())[1:]
+            bed |= (head > 0) & (head != 1 + int(np.argmax(sizes)))
         kind = np.where(inside, HEADSPACE, OUTSIDE).astype(np.int8)
         kind[bed] = BED
         _check_resolution(bed, M, w, R)

@@ -1,7 +1,8 @@
 """The small reference bed of the two-phase model (tests and the `verify` work-precision case).
 
 Contract: `small_bed(method, tol, aeration, ...) -> (sim, module)`: n wheat grains (default 100)
-on a jittered hexagonal lattice at the bottom of a drum of radius R (default 0.05 m), frozen
+on a jittered hexagonal lattice at the bottom of a drum of radius about R (default 0.05 m; the
+wall is put 0.2 mm from the outermost grain, so the rim grains conduct to it), frozen
 (trajectory.FrozenSimulation, steps of `sample_s`), with a TwoPhaseModule on an M x M grid
 (default 16) and the aeration schedule `aeration` ('HOURS:L_PER_MIN,...' of a 0.4 m drum).
 The lattice gap is 0.04 d, so grains within 0.5 mm conduct (conduction.contact_gap_m); the rest
@@ -24,6 +25,7 @@ def small_bed(method: str = "qss", tol: float = 1e-4, aeration: str = "0:0.5", h
     from ..walls import DrumMantle
     from .module import TwoPhaseModule
     x = hex_in_circle(R, n, 4.9e-3, rng=np.random.default_rng(seed))
+    R = float(np.hypot(x[:, 0], x[:, 1]).max() + 0.5 * 4.9e-3 + 0.2e-3)   # the rim grains touch the wall
     gas = GasParams(M=M, aeration=Aeration.parse(aeration), **(gas_kw or {}))
     p = TwoPhaseParams(drum_radius_m=R, gas=gas, growth=GrowthParams() if growth else None, method=method,
                        tol=tol, snapshot_hours=hours, sample_s=sample_s,
