@@ -46,17 +46,33 @@ def scene_bed(D: float, log=lambda *a: None):
                                     "aeration": f"0:{6 * s:.6g},30:{15 * s:.6g}"})
     setup = scene.build(params, Context(log=log))
     mod = [m for m in setup.model.modules if m.name == "ssf"][0]
-    return np.asarray(setup.model.x, float)[:setup.model.n_grains], mod.p, D / 2
+    p = mod.p
+    if getattr(p, "maps_every_h", 0.0):   # no maps movie frames (extra stops and read-outs)
+        p = dataclasses.replace(p, maps_every_h=0.0)
+    return np.asarray(setup.model.x, float)[:setup.model.n_grains], p, D / 2
 
 
 def make(x, p, R):
-    from ssf_taichi.motions import Rotation
+    """Frozen bed with a TwoPhaseModule. No mantle wall object: the module finds its wall contacts
+    from drum_radius_m, and the wall-overlap check of frozen_bed (0.1 d) refuses a few rim grains
+    of the settled 0.6 and 1.0 m beds that the scene accepts. If the auto inlet (the bed centroid)
+    falls into a cell without a grain (fine grids, M 128 at 0.3 m), the inlet is moved to the
+    grain nearest to the centroid (returned note)."""
+    from ssf_taichi.errors import SSFInputError
     from ssf_taichi.trajectory import frozen_bed
     from ssf_taichi.twophase.module import TwoPhaseModule
-    from ssf_taichi.walls import DrumMantle
     m = TwoPhaseModule(p, T_opt_K=p.T_init_K)
-    sim = frozen_bed(x, [m], walls=[DrumMantle(R, Rotation((0.0, 0.0), 0.0))], time_step_s=p.sample_s)
-    return sim, m
+    try:
+        return frozen_bed(x, [m], time_step_s=p.sample_s), m, None
+    except SSFInputError as e:
+        if p.gas is None or p.gas.inlet_xz_m is not None or "inlet position" not in str(e):
+            raise
+        c = x.mean(0)
+        xi = x[int(np.argmin(np.hypot(*(x - c).T)))]
+        p = dataclasses.replace(p, gas=dataclasses.replace(p.gas, inlet_xz_m=(float(xi[0]), float(xi[1]))))
+        m = TwoPhaseModule(p, T_opt_K=p.T_init_K)
+        return (frozen_bed(x, [m], time_step_s=p.sample_s), m,
+                f"auto inlet not in a bed cell; inlet at the grain nearest the centroid ({xi[0]:.4f}, {xi[1]:.4f}) m")
 
 
 def integrate(m, t_warm: float, t_end: float, chunk: float):
@@ -121,7 +137,9 @@ def main(argv=None):
         row = dict(case=name, D_m=D, N=len(x), M=p.gas.M if p.gas is not None else None, method=p.method)
         t0 = time.perf_counter()
         try:
-            sim, m = make(x, p, R)
+            sim, m, note = make(x, p, R)
+            if note:
+                row["note"] = note
             row["build_s"] = m.build_s
             row["gas_cells"] = m.grid.n_cells if m.grid is not None else 0
             if m.grid is not None:
@@ -205,7 +223,7 @@ def main(argv=None):
     for r in rows:
         ps = r.get("pressure_s")
         pstr = " / ".join(f(ps.get(k)) for k in ("amg", "direct", "jacobi")) if ps else "-"
-        note = r.get("error") or ""
+        note = " ".join(v for v in (r.get("error"), r.get("note")) if v)
         if r["method"] == "explicit":
             note = (note + f" {a.explicit_s:g} s simulated; 45 h = 30 h at 6 + 15 h at 15 L/min").strip()
         elif r.get("sim_h"):

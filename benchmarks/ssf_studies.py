@@ -111,6 +111,11 @@ def fmt(v, f="{:.3g}"):
     return f.format(v)
 
 
+def scene_params() -> set:
+    from ssf_taichi.scene import load_scene
+    return {p.name for p in load_scene("ssf_drum").PARAMS}
+
+
 class Runner:
     def __init__(self, out: Path, resume: bool, quick: bool):
         self.out, self.resume, self.quick = out, resume, quick
@@ -119,6 +124,8 @@ class Runner:
     def run(self, key: str, overrides: dict, hours: float) -> dict:
         from ssf_taichi.run import run_scene
         hours = hours / 10.0 if self.quick else hours
+        if "maps_every" in scene_params() and "maps_every" not in overrides:
+            overrides = {**overrides, "maps_every": 0.0}   # no maps movie (cost, disk)
         d = self.out / "runs" / key
         rec = dict(key=key, overrides=overrides, duration_h=hours, dir=str(d))
         summ_p = d / "summary.json"
@@ -167,7 +174,7 @@ class Runner:
 
 
 def wall_cols(r: dict) -> str:
-    return f"{fmt(r.get('total_time_s'), '{:.1f}')} | {fmt(r.get('integrate_wall_s'), '{:.1f}')}"
+    return f"{fmt(r.get('total_time_s'), '{:.1f}')} / {fmt(r.get('integrate_wall_s'), '{:.1f}')}"
 
 
 def status_note(r: dict) -> str:
@@ -352,7 +359,8 @@ def study_yield(R: Runner, figs: list) -> dict:
                 label=f"{base:g} L/min at r 0.15 m (x (r/0.15)^2)")
     ax.axhline(yo, color="k", ls=":", lw=1, label="optimum (34 degC)")
     ax.set(xlabel="drum radius (m)", ylabel="biomass yield at 45 h (kg / kg IDM)", title="yield vs drum size (Fig. 7.8)")
-    ax.legend(fontsize=8)
+    ax.set_ylim(bottom=0.0)
+    ax.legend(fontsize=8, loc="lower left")
     ax.grid(alpha=0.3)
     save(fig, R.out / "ssf_yield.png", figs)
     return res

@@ -8,7 +8,10 @@ next to the thesis' values, with the top-area/volume ratio (Eq. A4) and the run 
   baffles none / small / large            (thesis: large 3 -> 1.5, small no gain)
 The thesis found mixing per rotation independent of rpm (0.5-5 rpm); the rpm study checks
 this, and the other studies then run at --rpm (default 5) to save time. Each run stops once
-S >= 0.9 has held for 0.25 rotation, or at its rotation budget.
+S >= 0.9 has held for 0.25 rotation, or at its rotation budget. Each study is a parameter sweep
+(ssf_taichi.sweep, on a local dask cluster, or --scheduler): its cases run in parallel, each in
+OUT/<study>/runs/<key>=<value>_seed0/, with OUT/<study>/sweep.csv and plots; a rerun skips the
+finished cases and retries failed ones.
 
     python benchmarks/validate_drum2d.py                    # all studies (long: ~1 h+ on 2 cores)
     python benchmarks/validate_drum2d.py --studies fill baffles --max-rotations 8
@@ -21,16 +24,15 @@ import time
 from pathlib import Path
 
 from ssf_taichi.constants import THESIS_N_DRUM2D
-from ssf_taichi.run import run_scene
+from ssf_taichi.sweep import HeldAbove, run_sweep
 
+#: study -> (the swept scene parameter, [(label, value, thesis mixing rotations), ...])
 STUDIES = {
-    "fill": [("fill 0.2", {"fill": 0.2}, 1.5), ("fill 0.33", {"fill": 0.33}, 3.0),
-             ("fill 0.4", {"fill": 0.4}, 6.0)],
-    "scale": [("D 0.15 m", {"diameter": 0.15}, 1.5), ("D 0.3 m", {}, 3.0),
-              ("D 1.0 m", {"diameter": 1.0}, 10.0)],
-    "rpm": [("0.5 rpm", {"rpm": 0.5}, 3.0), ("2 rpm", {"rpm": 2.0}, 3.0), ("5 rpm", {"rpm": 5.0}, 3.0)],
-    "baffles": [("no baffles", {}, 3.0), ("small baffles", {"baffles": "small"}, 3.0),
-                ("large baffles", {"baffles": "large"}, 1.5)],
+    "fill": ("fill", [("fill 0.2", 0.2, 1.5), ("fill 0.33", 0.33, 3.0), ("fill 0.4", 0.4, 6.0)]),
+    "scale": ("diameter", [("D 0.15 m", 0.15, 1.5), ("D 0.3 m", 0.3, 3.0), ("D 1.0 m", 1.0, 10.0)]),
+    "rpm": ("rpm", [("0.5 rpm", 0.5, 3.0), ("2 rpm", 2.0, 3.0), ("5 rpm", 5.0, 3.0)]),
+    "baffles": ("baffles", [("no baffles", "none", 3.0), ("small baffles", "small", 3.0),
+                            ("large baffles", "large", 1.5)]),
 }
 
 
@@ -47,56 +49,53 @@ def main(argv=None):
                          "mixing needs ~10)")
     ap.add_argument("--out", default="outputs/validate_drum2d")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--resume", action="store_true", help="reuse finished cases in --out")
+    ap.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU cores)")
+    ap.add_argument("--scheduler", default=None, help="a running dask scheduler to run the cases on")
+    ap.add_argument("--resume", action="store_true",
+                    help="kept for compatibility: a rerun always reuses the finished cases in --out")
     a = ap.parse_args(argv)
     out = Path(a.out)
     rows = []
-    done_keys = {}
     t_all = time.perf_counter()
+
+    def budget(study, value, thesis):
+        if study == "rpm":
+            return a.rpm_rotations
+        b = a.max_rotations or (2 * thesis + 1)
+        return min(b, a.large_drum_rotations) if (study == "scale" and value == 1.0) else b
+
     for study in a.studies:
-        for label, over, thesis in STUDIES[study]:
-            params = {"rpm": a.rpm, **over}
-            key = json.dumps(params, sort_keys=True)
-            budget = a.max_rotations or (2 * thesis + 1)
-            if study == "rpm":
-                budget = a.rpm_rotations
-            if over.get("diameter") == 1.0:
-                budget = min(budget, a.large_drum_rotations)
-            if key in done_keys and (done_keys[key]["budget"] >= budget
-                                     or done_keys[key]["mixing_rotations"] is not None):
-                res = dict(done_keys[key], study=study, label=label)
-                rows.append(res)
+        key, cases = STUDIES[study]
+        by_value = {str(v): (label, v, thesis) for label, v, thesis in cases}
+
+        def options(params, study=study, key=key, by_value=by_value):
+            label, v, thesis = by_value[str(params[key])]
+            return dict(rotations=budget(study, v, thesis), metrics_every_s=(60.0 / params["rpm"]) / 100,
+                        stop_when=HeldAbove("entropy", 0.9, rotations=0.25))   # samples every 0.01 rotation
+
+        res = run_sweep("drum2d", {key: [str(v) for _l, v, _t in cases]},
+                        fixed={} if key == "rpm" else {"rpm": str(a.rpm)}, seeds=1, out_dir=out / study,
+                        workers=a.workers, scheduler=a.scheduler, progress=True, options=options,
+                        log=lambda s: print(s, flush=True), first_seed=a.seed)
+        for r in res["runs"]:
+            label, v, thesis = by_value[str(r[key])]
+            d = res["out"] / r["folder"]
+            summ = json.loads((d / "summary.json").read_text()) if (d / "summary.json").exists() else {}
+            if r["status"] != "completed" or not summ:
+                print(f"  {study:<8} {label:<14} {r['status']}: {r.get('error')}", flush=True)
                 continue
-            held = {"n": 0}
-
-            def stop(row, held=held):
-                s = row.get("entropy")
-                held["n"] = held["n"] + 1 if isinstance(s, float) and s >= 0.9 else 0
-                return held["n"] >= 25  # samples every 0.01 rotation
-
-            t0 = time.perf_counter()
-            case_dir = out / f"{study}-{label.replace(' ', '_')}"
-            prev = case_dir / "summary.json"
-            if a.resume and prev.exists() and json.loads(prev.read_text()).get("status") == "completed":
-                summ = json.loads(prev.read_text())  # finished in an earlier call
-            else:
-                summ = None
-            summ = summ or run_scene("drum2d", params, rotations=budget, frames=0, movie="none",
-                             out_dir=out / f"{study}-{label.replace(' ', '_')}", progress=False,
-                             seed=a.seed, stop_when=stop, log=lambda s: None,
-                             metrics_every_s=(60.0 / params["rpm"]) / 100)
-            res = summ["results"]
             import numpy as np
-            m = np.genfromtxt(out / f"{study}-{label.replace(' ', '_')}" / "metrics.csv", delimiter=",", names=True)
+            m = np.genfromtxt(d / "metrics.csv", delimiter=",", names=True)
             s1 = float(np.interp(1.0, m["rotations"], m["entropy"])) if m["rotations"].max() >= 1.0 else None
-            row = dict(study=study, label=label, budget=budget, particles=summ["particles"],
-                       rpm=params["rpm"], mixing_rotations=res.get("mixing_time_rotations"),
-                       thesis=thesis, final_entropy=res.get("final_entropy"), entropy_1rot=s1,
-                       top_area_volume=res.get("top_area_volume_ratio_per_m"),
-                       viscous_share=res.get("viscous_share_mean"),
-                       run_s=summ.get("total_time_s") or time.perf_counter() - t0, rotations_run=summ["simulated_time_s"] * params["rpm"] / 60)
+            rpm = summ["parameters"]["rpm"]["value"]
+            rs = summ["results"]
+            row = dict(study=study, label=label, budget=budget(study, v, thesis), particles=summ["particles"],
+                       rpm=rpm, mixing_rotations=rs.get("mixing_time_rotations"), thesis=thesis,
+                       final_entropy=rs.get("final_entropy"), entropy_1rot=s1,
+                       top_area_volume=rs.get("top_area_volume_ratio_per_m"),
+                       viscous_share=rs.get("viscous_share_mean"), run_s=summ.get("total_time_s") or 0.0,
+                       rotations_run=summ["simulated_time_s"] * rpm / 60)
             rows.append(row)
-            done_keys[key] = row
             print(f"  {study:<8} {label:<14} N={row['particles']:<6} mixing "
                   f"{row['mixing_rotations'] if row['mixing_rotations'] is not None else '>' + format(row['rotations_run'], '.2f')}"
                   f" rot (thesis {thesis}) in {row['run_s']:.0f} s", flush=True)

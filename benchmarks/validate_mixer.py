@@ -49,14 +49,18 @@ def run_case(case, a, out: Path, extra=()):
 
 def bed_turning(d: Path):
     """Mean angular speed (rad/s) of the grains about the axis over the stored trajectory."""
-    f = d / "trajectory.npz"
-    if not f.exists():
+    from ssf_taichi.trajectory import Trajectory
+    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    if f is None:
         return None
-    z = np.load(f)
-    x, v = z["x"].astype(float), z["v"].astype(float)
-    rho2 = x[..., 0] ** 2 + x[..., 1] ** 2
-    om = (x[..., 0] * v[..., 1] - x[..., 1] * v[..., 0]) / np.maximum(rho2, 1e-12)
-    return float(om.mean())
+    tr = Trajectory.load(f)          # read block by block (an .h5 file is never loaded whole)
+    total, count = 0.0, 0
+    for _a, _b, _t, x, v in tr.blocks():
+        rho2 = x[..., 0] ** 2 + x[..., 1] ** 2
+        om = (x[..., 0] * v[..., 1] - x[..., 1] * v[..., 0]) / np.maximum(rho2, 1e-12)
+        total, count = total + float(om.sum()), count + om.size
+    tr.close()
+    return total / count if count else None
 
 
 def main(argv=None):

@@ -65,16 +65,18 @@ def build(p, ctx):
     b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
                              seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None)
-    b.info["title"] = f"drum2d D={D} m fill={eps}"
     model = b.finalize(lo, hi)
     n = model.n_grains
     bed_area = n * math.pi * mat.d_p ** 2 / 4 / PACKING_2D    # for the entropy cells (section 3.2)
+    # the fill in effect: `fill`, unless n_particles or a particle file set the grain count
+    fill_eff = eps if n == particle_count(D, eps) else bed_area / (math.pi * R * R)
+    model.info["title"] = f"drum2d D={D} m fill={fill_eff:.3g} N={n}"
     results = {"froude": froude(omega, R)}
-    if eps < 0.5:
-        results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, eps)
+    if fill_eff < 0.5:
+        results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, fill_eff)
     return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega,
                  analysis={"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)}} if n else {},
                  results=results,
-                 parameters_si={"diameter_m": D, "fill": eps, "omega_rad_s": omega,
+                 parameters_si={"diameter_m": D, "fill": eps, "fill_effective": fill_eff, "omega_rad_s": omega,
                                 "baffle_length_m": blen, "n_particles": n, "stiffness_scale": ks,
                                 "k_n_N_m": mat.k_n, "eta_n_kg_s": mat.eta_n})

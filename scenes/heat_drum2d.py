@@ -9,7 +9,7 @@ step down cools), or the table in `wall_csv` (time_s, T_C). Heat flows through p
 rpm = 0: the static bed: the DEM is off after settling (the bed does not move) and heat runs
 on the frozen contact set, so hours of heating cost seconds. rpm > 0: the mixed bed, coupled to
 the DEM (about 8 s of CPU per simulated second at N = 1137). Post-processing: `store_trajectory`
-> 0 writes trajectory.npz (positions every so many seconds); `trajectory=PATH` replays one (of the
+> 0 writes trajectory.h5 (positions every so many seconds); `trajectory=PATH` replays one (of the
 same scene parameters) instead of running the DEM, looped if `loop` (record whole rotations).
 Sensors (Fig. 5.2): four points on the vertical below the non-rotating axis at `probe_depths`
 below the settled bed surface, each reading the mean of the grains within `probe_radius`.
@@ -48,7 +48,7 @@ PARAMS = [
     Param("probe_x", 0.0, "m", "horizontal position of the sensors", lo=-1.5, hi=1.5),
     Param("probe_radius", 0.0049, "m", "sensor averaging radius", lo=1e-4, hi=0.1),
     Param("store_trajectory", 0.0, "s", "store positions every so many s (0 = off)", lo=0.0, hi=1e4),
-    Param("trajectory", "", "-", "replay this trajectory.npz instead of running the DEM"),
+    Param("trajectory", "", "-", "replay this trajectory file (.h5; .npz of older runs) instead of running the DEM"),
     Param("loop", True, "-", "repeat a replayed trajectory"),
     Param("loop_start", 0.0, "s", "a looped replay repeats the trajectory from this time on", lo=0.0, hi=1e6),
 ]

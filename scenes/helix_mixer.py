@@ -13,7 +13,7 @@ friction (Fig. 4.4).
 blade; case=0 uses them as given.
 Reports: entropy of mixing on cubic cells of 2 d_p vs blade rotations (Eq. 4.7, Fig. 4.10);
 with `store_every` > 0 the positions and velocities (float32) every so many seconds go to
-trajectory.npz and the PEPT-style analysis (speed histograms, radial velocity map, occupancy,
+trajectory.h5 (streamed to disk as the run goes) and the PEPT-style analysis (speed histograms, radial velocity map, occupancy,
 tracer traces and paths; summary results.pept) runs on them (rerun: `python -m ssf_taichi pept
 RUN_DIR`). Views: `view=side` (vertical section through the axis, blade drawn) or `top`.
 """
@@ -74,8 +74,7 @@ class PeptAnalysis(PhysicsModule):
         from ssf_taichi.analysis import pept
         tr = self.recorder.trajectory()
         m = tr.meta
-        return pept.summary(tr.times_s, tr.x.astype(float), tr.v.astype(float), m["omega_rad_s"], m["tracers"],
-                            m["top_thickness_m"])
+        return pept.analyse_blocks(tr, m["omega_rad_s"], m["tracers"], m["top_thickness_m"])["summary"]
 
     def plots(self, writer) -> None:
         from ssf_taichi.io.pept_plots import pept_report

@@ -56,7 +56,7 @@ PARAMS = [
     Param("profile_half_width", 0.02, "m", "half width of the sampling band about the bed axis", lo=0.001, hi=1.0),
     Param("settle_time", 1.0, "s", "maximum settling time", lo=0.0, hi=20.0),
     Param("store_trajectory", 0.0, "s", "store positions every so many s (0 = off)", lo=0.0, hi=1e4),
-    Param("trajectory", "", "-", "replay this trajectory.npz instead of running the DEM"),
+    Param("trajectory", "", "-", "replay this trajectory file (.h5; .npz of older runs) instead of running the DEM"),
     Param("loop", False, "-", "repeat a replayed trajectory"),
     Param("loop_start", 0.0, "s", "a looped replay repeats the trajectory from this time on", lo=0.0, hi=1e6),
 ]

@@ -17,7 +17,7 @@ moisture, biomass); plots o2_uptake.png (Fig. 7.4), temperatures.png (Fig. 7.5),
 maps.png at `snapshot_hours` (Fig. 7.6) and the same maps every `maps_every` hours as
 maps/frames and maps/movie.mp4; frames (movie.mp4) coloured by grain temperature; summary
 results.ssf (O2 uptake at 40 and 48 h and its ratio to the optimum, biomass yield at 45 h,
-energy/water/oxygen balance closures). Scale-up (Figs. 7.7-7.8): `benchmarks/ssf_scaleup.py`.
+energy/water/oxygen balance closures). Studies (Figs. 7.4-7.8): `benchmarks/ssf_studies.py`.
 """
 import math
 from functools import partial
@@ -59,7 +59,7 @@ PARAMS = [
           choices=("qss", "explicit")),
     Param("tol", 1e-3, "-", "local error per step (K, and relative for water, substrate, biomass)", lo=1e-9, hi=0.5),
     Param("dt_max", 120.0, "s", "largest step", lo=1e-3, hi=3600.0),
-    Param("solver", "amg", "-", "pressure solver", choices=("amg", "direct", "jacobi")),
+    Param("solver", "direct", "-", "pressure solver (direct: exact and repeatable; amg for very fine grids)", choices=("direct", "amg", "jacobi")),
     Param("growth", True, "-", "fungal growth (off: heat and water exchange only)"),
     Param("optimum", False, "-", "hold every grain at T_bed (the thesis' optimum-temperature run)"),
     Param("sample", 600.0, "s", "interval of the module's series (and of the frozen bed's steps)", lo=1.0, hi=36000.0),

@@ -2,7 +2,11 @@
 
 Contract: `RunAnalysis(setup, sim, writer)` only reads simulation state. `sample()` appends one
 metrics row (time_s, rotations, entropy, kinetic_energy_J, max_overlap_rel, viscous_share, plus
-3D slice entropy and each module's metrics); `render()` returns the current frame;
+3D slice entropy and each module's metrics); `render()` returns the current frame, readable
+on its own (io/render.decorate: scene title, time, rotations, the main metric (entropy; the range
+of the coloured field in its unit; moisture range; aggregate count), the view in 3D, a scale bar,
+and a colour legend or a colour bar in physical units; the picture is padded by FRAME_PAD_PX so
+that the walls are drawn completely);
 `finish()` computes the results (mixing time, dispersion fit in 3D, module summaries), writes
 the plots and returns the results dict for summary.json.
 """
@@ -16,10 +20,22 @@ from .analysis import (axial_profile, entropy_3d_slices, entropy_of_mixing, fit_
                        mixing_time, rotations_to_mixed)
 from .constants import MIXED_ENTROPY
 from .io import plots
-from .io.render import render, scalar_colors, tag_colors
+from .io.render import GEOMETRY_RGB, decorate, pad_view, render, scalar_colors, tag_colors, view_label
 
 #: colour of the segments a scene overlays (bonds): near black
 LINE_RGB = (0.1, 0.1, 0.1)
+#: white margin around the scene's view box in frames, px
+FRAME_PAD_PX = 8
+#: particle fields -> (what, unit) for colour bars and ranges
+FIELD_LABELS = {"T_C": ("temperature", "\u00b0C"), "T_K": ("temperature", "K"),
+                "total_uL": ("water per grain", "uL"), "abs_uL": ("absorbed water", "uL"),
+                "free_uL": ("free water", "uL"), "moisture": ("moisture", "kg/kg dry"),
+                "biomass_mg": ("biomass", "mg"), "aw": ("water activity", "-"),
+                "aggregate_size": ("aggregate size", "grains")}
+
+
+def field_label(name: str) -> tuple:
+    return FIELD_LABELS.get(name, (name.replace("_", " "), ""))
 
 
 class RunAnalysis:
@@ -72,6 +88,9 @@ class RunAnalysis:
 
     def render(self):
         st = self.sim.state()
+        return self.decorate(self._picture(st), st)
+
+    def _picture(self, st):
         proj = self.setup.project or (lambda p: p)
         if self.setup.overlay is not None:
             walls = list(self.setup.overlay)
@@ -86,8 +105,62 @@ class RunAnalysis:
             seg = np.asarray(self.setup.lines(self.sim), float)
             seg = proj(seg.reshape(-1, seg.shape[-1])).reshape(seg.shape[0], 2, -1) if len(seg) else seg
             lines = (seg, LINE_RGB)
-        return render(self.setup.view, proj(st["x"]), st["radius"], self.colors(st), walls=walls,
+        if getattr(self, "_view", None) is None:
+            self._view = pad_view(self.setup.view, FRAME_PAD_PX)
+        return render(self._view, proj(st["x"]), st["radius"], self.colors(st), walls=walls,
                       geometry=geom, lines=lines)
+
+    def frame_text(self, st) -> tuple:
+        """(title, status line, legend, colorbar) of the current frame."""
+        sim, setup = self.sim, self.setup
+        title = setup.model.info.get("title") or ""
+        rot = self.rotations()
+        parts = [f"t = {sim.t:.2f} s" if sim.t < 3600 else f"t = {sim.t:.0f} s ({sim.t / 3600:.2f} h)"]
+        if rot is not None:
+            parts.append(f"{rot:.2f} rotations")
+        ent = setup.analysis.get("entropy")
+        if ent and sim.n:
+            if ent.get("n_slices"):
+                _per, S = entropy_3d_slices(st["x"], st["tag"], ent["cell_size"], ent["n_slices"], axis=1,
+                                            axis_range=ent.get("axis_range"))
+            else:
+                S = entropy_of_mixing(st["x"], st["tag"], ent["cell_size"])
+            parts.append(f"entropy S = {float(S):.3f}")
+        ax = setup.analysis.get("axial")
+        if ax and sim.n:
+            _c, C = axial_profile(st["x"][:, 1], st["tag"], ax["length"], ax["n_slices"])
+            parts.append(f"tag-1 fraction in the left half {float(np.nanmean(C[: len(C) // 2])):.3f}")
+        legend = colorbar = None
+        col = setup.color
+        if col == "tag":
+            tags = np.unique(st["tag"])[:8]
+            legend = [(f"tag {int(t)}", tag_colors([t])[0]) for t in tags]
+        else:
+            mod = sim.model.module(col[0])
+            vals = mod.particle_values(sim)
+            what, unit = field_label(col[1])
+            v = np.asarray(vals[col[1]], float)
+            if len(col) == 3:   # categorical: named classes
+                names = getattr(mod, "class_names", None) or [f"class {k}" for k in range(len(col[2]))]
+                legend = list(zip(names, np.asarray(col[2], float)))
+            elif len(v):
+                parts.append(f"{what} {np.nanmin(v):.3g} - {np.nanmax(v):.3g} {unit}".rstrip())
+                colorbar = (col[2], col[3], "inferno", f"{what} ({unit})" if unit else what)
+            if "moisture" in vals and col[1] != "moisture" and len(vals["moisture"]):
+                m = np.asarray(vals["moisture"], float)
+                parts.append(f"moisture {np.nanmin(m):.3g} - {np.nanmax(m):.3g} kg/kg")
+            if "aggregate_size" in vals:
+                size = np.asarray(vals["aggregate_size"], float)
+                agg = float(np.sum(1.0 / size[size > 1])) if np.any(size > 1) else 0.0
+                parts.append(f"aggregates {int(round(agg))} (largest {int(size.max()) if len(size) else 0} grains)")
+        if "geom_x" in st and len(st["geom_x"]) and setup.draw_geometry:
+            legend = (legend or []) + [("geometry", GEOMETRY_RGB)]
+        return title, "   ".join(parts), legend, colorbar
+
+    def decorate(self, img, st):
+        title, status, legend, colorbar = self.frame_text(st)
+        return decorate(img, self._view, title, status, legend=legend, colorbar=colorbar,
+                        view_text=view_label(self.setup.view, self.setup.project))
 
     def finish(self) -> dict:
         res = {}

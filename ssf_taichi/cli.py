@@ -1,15 +1,19 @@
-"""Command line: `python -m ssf_taichi scene|list|verify ...` (see --help of each).
+"""Command line: `python -m ssf_taichi scene|list|verify|pept|sweep ...` (see --help of each).
 
 Exit status: 0 success, 2 bad input (unknown scene, key or value, unsafe dt), 3 the run became
 unphysical (NaN, runaway energy, overlap, grid overflow, particle left the domain; outputs so
-far are kept), 130 interrupted.
+far are kept; for `sweep`: one run or more failed, the others finished), 130 interrupted.
+`--version` prints the version; `--verbose` (before or after the subcommand) shows Taichi's
+start-up banner, which is otherwise kept out of the output. summary.json's `command` is the
+command line as typed, quoted so that it can be pasted back into a shell.
 """
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 
-from .errors import SSFInputError, SimulationError
+from .errors import RunInterrupted, SSFInputError, SimulationError
 
 
 def _positive_int(text):
@@ -27,6 +31,135 @@ def _float(text):
         return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+EXIT_STATUS = """exit status:
+  0    done
+  2    bad input (the message names the parameter and what is allowed)
+  3    the run became unphysical (outputs so far are kept; summary.json says failed)
+  130  interrupted (outputs so far are kept)"""
+
+EPILOGS = {
+    None: """examples:
+  python -m ssf_taichi list
+  python -m ssf_taichi scene drum2d --set rpm=5 --rotations 3 --out outputs/drum2d-default
+  python -m ssf_taichi sweep drum2d --grid fill=0.2,0.33,0.4 --seeds 3 --rotations 2
+""" + EXIT_STATUS,
+    "scene": """examples:
+  python -m ssf_taichi scene drum2d --set fill=0.4 --set baffles=large --rotations 3
+  python -m ssf_taichi scene box --duration 0.05 --vtk-every 500 --frames 0
+""" + EXIT_STATUS,
+    "list": """example:
+  python -m ssf_taichi list
+each scene: its parameters (default, unit, allowed range), its default run length and the
+estimated run time of that default run on this machine.
+
+exit status:
+  0    done""",
+    "verify": """example:
+  python -m ssf_taichi verify --quick --case darcy
+
+exit status:
+  0    every case passed
+  1    a case failed (named in the report)
+  2    bad input (unknown case)
+  130  interrupted""",
+    "pept": """example:
+  python -m ssf_taichi pept outputs/helix_case1 --tracers 0 5
+
+exit status:
+  0    done
+  2    bad input (no trajectory, or one without velocities)
+  130  interrupted""",
+    "sweep": """examples:
+  python -m ssf_taichi sweep drum2d --grid fill=0.2,0.33,0.4 --grid rpm=1,5 --seeds 2 --rotations 1
+  python -m ssf_taichi sweep drum2d --grid baffles=none,large --scheduler tcp://10.0.0.5:8786
+each run gets its own folder DIR/runs/<key=value..._seedS>/ with the usual outputs; DIR/sweep.csv
+holds one row per run and DIR/plots/ each scalar result against each swept key. Running the
+same command again skips finished runs and retries failed ones.
+
+exit status:
+  0    every run completed
+  2    bad input (checked for every combination before any run starts)
+  3    one run or more failed (the others completed; sweep.csv names each error)
+  130  interrupted (finished runs are kept)""",
+}
+
+
+def _finish_parsers(ap: argparse.ArgumentParser, sub) -> None:
+    """--version, --verbose, and an epilog with an example and the exit statuses on every parser."""
+    from . import __version__
+    ap.add_argument("--version", action="version", version=f"ssf_taichi {__version__}")
+    ap.add_argument("--verbose", action="store_true", help="show Taichi's start-up banner")
+    for p in [ap, *sub.choices.values()]:
+        name = None if p is ap else p.prog.split()[-1]
+        if name in EPILOGS and not p.epilog:
+            p.epilog = EPILOGS[name]
+            p.formatter_class = argparse.RawDescriptionHelpFormatter
+        if p is not ap:   # also accepted after the subcommand
+            p.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS,
+                           help="show Taichi's start-up banner")
+    sc = sub.choices.get("scene")
+    if sc is not None and not any("--vtk-every" in a.option_strings for a in sc._actions):
+        sc.add_argument("--vtk-every", type=_positive_int, default=0, metavar="N",
+                        help="write ParaView/VTK particle snapshots (vtk/*.vtu + .pvd) every N steps "
+                             "(0 = none)")
+
+
+def _add_sweep_parser(sub) -> None:
+    sw = sub.add_parser("sweep", help="run a parameter sweep (cartesian product x seeds) on Dask",
+                        description="Run every combination of the --grid values (x --seeds) as independent "
+                                    "runs on dask.distributed: a local cluster of processes by default, "
+                                    "or a running scheduler (--scheduler).")
+    sw.add_argument("name", help="scene name or path to a scene .py file")
+    sw.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...",
+                    help="a swept parameter and its values (repeatable; the product is run)")
+    sw.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                    help="a fixed parameter for every run (repeatable)")
+    sw.add_argument("--seeds", type=_positive_int, default=1, help="seeds 0..N-1 per combination (default 1)")
+    g = sw.add_mutually_exclusive_group()
+    g.add_argument("--rotations", type=_float, help="run length in drum rotations")
+    g.add_argument("--duration", type=_float, help="run length in seconds of simulated time")
+    sw.add_argument("--out", help="sweep folder (default outputs/sweep-<scene>-<hash of the sweep>, so that "
+                                  "the same command finds its earlier runs)")
+    sw.add_argument("--scheduler", metavar="ADDRESS", help="address of a running dask scheduler "
+                                                            "(default: a local cluster)")
+    sw.add_argument("--workers", type=_positive_int, help="local worker processes (default: CPU cores)")
+    sw.add_argument("--frames", type=_positive_int, default=0, help="frames per run (default 0 = none)")
+    sw.add_argument("--precision", choices=("f32", "f64"), default="f64")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_sweep(args) -> int:
+    from .scene import parse_set_args
+    from .sweep import parse_grid, run_sweep
+    res = run_sweep(args.name, parse_grid(args.grid), fixed=parse_set_args(args.sets), seeds=args.seeds,
+                    rotations=args.rotations, duration_s=args.duration, out_dir=args.out,
+                    scheduler=args.scheduler, workers=args.workers, frames=args.frames,
+                    precision=args.precision, progress=not args.no_progress)
+    failed = [r for r in res["runs"] if r["status"] != "completed"]
+    print(f"sweep: {len(res['runs']) - len(failed)} of {len(res['runs'])} runs completed "
+          f"({res['skipped']} finished earlier) -> {res['csv']}")
+    for r in failed:
+        print(f"  failed: {r['run']}: {r.get('error')}", file=sys.stderr)
+    return 3 if failed else 0
+
+
+def _run_length_line(name: str) -> str:
+    from .estimate import describe_run
+    try:
+        return "    " + describe_run(name)
+    except Exception as e:  # noqa: BLE001 - a listing must not fail on one scene's estimate
+        return f"    default run: (not available: {e})"
+
+
+def _configure_output(args) -> None:
+    if getattr(args, "verbose", False):
+        from . import runtime
+        runtime.set_verbose(True)
+    if args.command == "scene" and getattr(args, "vtk_every", 0):
+        from .io import vtk
+        vtk.request(every_steps=args.vtk_every)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,11 +182,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="Taichi backend (auto picks cuda only when an NVIDIA device exists)")
     sc.add_argument("--precision", choices=("f32", "f64"), default="f64",
                     help="floating point for DEM state (default f64)")
-    sc.add_argument("--seed", type=int, default=0, help="random seed for the initial packing")
+    sc.add_argument("--seed", type=_positive_int, default=0, help="random seed for the initial packing")
     sc.add_argument("--dt", type=_float, help="DEM time step in s (default: derived from the contact "
                                                "time and friction limits; refused above the stability limit)")
     sc.add_argument("--unsafe", action="store_true", help="accept a --dt above the stability limit")
     sc.add_argument("--no-progress", action="store_true", help="no progress bar")
+    og = sc.add_mutually_exclusive_group()
+    og.add_argument("--overwrite", action="store_true",
+                    help="replace the run held in the --out folder, once the new run is ready to start "
+                         "(an --out holding a run is refused otherwise)")
+    og.add_argument("--resume", metavar="DIR",
+                    help="continue the run in DIR from its last checkpoint, with its own settings")
+    sc.add_argument("--checkpoint-every", type=_float, default=None, metavar="SECONDS",
+                    help="write checkpoint.npz (the complete state) every SECONDS of wall time and at "
+                         "the end (default 300, or the resumed run's; 0 = never)")
     sub.add_parser("list", help="list scenes with their parameters, defaults and units")
     vf = sub.add_parser("verify", help="write the work-precision (error vs run time) report")
     vf.add_argument("--quick", action="store_true", help="a short sweep (a couple of minutes)")
@@ -63,39 +205,70 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run only this case (repeatable), e.g. --case darcy --case twophase")
     pp = sub.add_parser("pept", help="rerun the PEPT-style flow analysis on a stored mixer trajectory",
                         description="PEPT-style analysis (speed histograms, radial velocity map, occupancy, "
-                                    "tracer traces) of RUN_DIR/trajectory.npz, without the DEM. Example: "
+                                    "tracer traces) of RUN_DIR/trajectory.h5 (or the trajectory.npz of an older run), "
+                                    "read block by block, without the DEM. Example: "
                                     "python -m ssf_taichi pept outputs/helix_case1 --tracers 0 5")
-    pp.add_argument("run_dir", help="a helix_mixer run folder holding trajectory.npz (or the .npz file)")
+    pp.add_argument("run_dir", help="a helix_mixer run folder holding trajectory.h5 / trajectory.npz (or the file itself)")
     pp.add_argument("--out", help="output folder (default: the run folder)")
     pp.add_argument("--tracers", type=int, nargs="*", help="grain indices to trace (default: the run's)")
     pp.add_argument("--top", type=_float, help="top-region thickness in mm (default: the run's)")
+    _add_sweep_parser(sub)
+    _finish_parsers(ap, sub)
     return ap
 
 
 def main(argv=None) -> int:
+    """Entry point (`python -m ssf_taichi`, `ssf-taichi`); returns the exit status."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    saved = sys.argv
+    # the run driver records " ".join(sys.argv) as summary.json's `command`: make it re-runnable
+    sys.argv = ["python", "-m", "ssf_taichi", *(shlex.quote(a) for a in argv)]
+    try:
+        return _main(argv)
+    finally:
+        sys.argv = saved
+        if "ssf_taichi.io.vtk" in sys.modules:   # --vtk-every applies to this command only
+            sys.modules["ssf_taichi.io.vtk"].request(0)
+
+
+def _main(argv) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
+    _configure_output(args)
     try:
+        if args.command == "sweep":
+            return _run_sweep(args)
         if args.command == "list":
             from .scene import available_scenes, describe, load_scene
             for name in sorted(available_scenes()):
                 print(describe(load_scene(name)))
+                print(_run_length_line(name))
                 print()
             return 0
         if args.command == "scene":
             from .run import run_scene
             from .scene import parse_set_args
+            out = args.out
+            if args.resume:
+                from pathlib import Path
+                if args.out and Path(args.out).resolve() != Path(args.resume).resolve():
+                    raise SSFInputError(f"--out = {args.out!r} differs from --resume = {args.resume!r}; "
+                                        "allowed: --resume DIR alone (the run continues in DIR)")
+                out = args.resume
             run_scene(args.name, parse_set_args(args.sets), rotations=args.rotations,
-                      duration_s=args.duration, out_dir=args.out, frames=args.frames,
+                      duration_s=args.duration, out_dir=out, frames=args.frames,
                       movie=args.movie, live=args.live, arch=args.arch, precision=args.precision,
-                      seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress)
+                      seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress,
+                      overwrite=args.overwrite, resume=bool(args.resume),
+                      checkpoint_every_s=args.checkpoint_every)
             return 0
         if args.command == "pept":
             from pathlib import Path
             from .io.pept_plots import pept_report
             from .trajectory import Trajectory
             src = Path(args.run_dir)
-            f = src if src.suffix == ".npz" else src / "trajectory.npz"
+            f = src if src.is_file() else next((src / n for n in ("trajectory.h5", "trajectory.npz")
+                                                if (src / n).is_file()), src / "trajectory.h5")
             tr = Trajectory.load(f)
             res = pept_report(tr, args.out or f.parent, tracers=args.tracers,
                               top_thickness_m=None if args.top is None else args.top * 1e-3)
@@ -114,6 +287,9 @@ def main(argv=None) -> int:
     except SimulationError as e:
         print(f"run stopped: {e}", file=sys.stderr)
         return 3
+    except RunInterrupted as e:
+        print(f"{e}; outputs so far are kept (summary.json: interrupted)", file=sys.stderr)
+        return e.exit_status
     except KeyboardInterrupt:
         print("interrupted; outputs so far are kept", file=sys.stderr)
         return 130

@@ -533,6 +533,17 @@ class Simulation:
             sets[key] = ContactSet(self, gap=key)
         return sets[key]
 
+    def export_state(self) -> tuple[dict, dict]:
+        """The complete state for a checkpoint (checkpoint.snapshot): every field of the run as
+        numpy arrays, and the plain host attributes (step count, triggers, module counters)."""
+        from .checkpoint import snapshot
+        return snapshot(self)
+
+    def import_state(self, fields: dict, host: dict) -> None:
+        """Restore what `export_state` returned into a Simulation of the same model."""
+        from .checkpoint import restore
+        restore(self, fields, host)
+
     def nbytes(self) -> int:
         """Bytes of device memory: state (module fields included), grid, lists, force terms,
         shared contact sets, plus what modules hold besides (stored trajectory frames)."""

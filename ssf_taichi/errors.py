@@ -1,7 +1,10 @@
-"""Exceptions raised for bad input and for runs that become unphysical.
+"""Exceptions raised for bad input, for runs that become unphysical and for stop signals.
 
 Contract: every error names the parameter (or quantity) at fault and, where it applies, the
 allowed range, so the CLI can print it verbatim and exit with status 2 (input) or 3 (run).
+`RunInterrupted` is raised by the run driver's SIGINT/SIGTERM handler; it is a
+KeyboardInterrupt (code that stops on Ctrl-C stops on it too) carrying the signal number and
+the exit status 128 + signal (130 for SIGINT, 143 for SIGTERM).
 """
 
 
@@ -24,3 +27,18 @@ class SimulationError(RuntimeError):
             where.append(f"particle {particle}")
         super().__init__(message + (f" (at {', '.join(where)})" if where else ""))
         self.step, self.time_s, self.particle = step, time_s, particle
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by a signal (SIGINT, SIGTERM); `exit_status` = 128 + signal number."""
+
+    def __init__(self, signum: int):
+        import signal
+        try:
+            name = signal.Signals(signum).name
+        except ValueError:
+            name = f"signal {signum}"
+        super().__init__(f"interrupted by {name}")
+        self.signum = int(signum)
+        self.signal_name = name
+        self.exit_status = 128 + int(signum)

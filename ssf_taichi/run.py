@@ -1,27 +1,56 @@
 """Run driver: scene -> model -> simulation -> analysis and outputs (data flows one way).
 
-Contract: `run_scene(name, overrides, ...)` validates every input before touching the output
-folder's contents or compiling anything, then runs the scene for the requested rotations or
-duration, writing the output contract (see io/output.py) as it goes. On a SimulationError the
-outputs written so far are flushed, summary.json records status 'failed' and the error, and the
-error is re-raised. Returns the summary dict.
+Contract: `run_scene(name, overrides, ...)` checks every input (arguments: type, finiteness,
+range; scene parameters; input files; the output folder: must hold no previous run unless
+`overwrite` (replaced once the new run is ready to start) or `resume`, and must be writable)
+before anything is compiled or allocated, then builds
+the scene, refuses a run without grains (unless the scene sets ALLOW_EMPTY = True) or one whose
+memory estimate (resources.py) does not fit the machine, prints the run plan (grains, dt,
+steps, memory, DEM time) and runs the scene for the requested rotations or duration, writing
+the output contract (see io/output.py) as it goes. Refusals are SSFInputError (one line naming
+the input, the value and what is allowed).
+Stops: on a SimulationError the outputs written so far are flushed, summary.json records status
+'failed' and the error, and the error is re-raised; SIGINT and SIGTERM (errors.RunInterrupted)
+likewise give status 'interrupted', with plots and movie made from what exists; any other
+exception is recorded as 'failed' and re-raised.
+Checkpoints: every `checkpoint_every_s` seconds of wall time (default DEFAULT_CHECKPOINT_S, or
+the resumed run's; 0 = never) and at the end, the
+complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues the run in
+`out_dir` from it with the settings it was started with (scene, parameters, run length, seed,
+dt, precision, frames; overrides or a run length given with it must agree), appending to the
+same metrics.csv, frames and summary.json, so that the outputs equal those of an uninterrupted
+run. Returns the summary dict.
 """
 from __future__ import annotations
 
+import json
 import math
 import platform
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 
-from . import __version__, runtime
-from .errors import SSFInputError, SimulationError
-from .io.output import RunWriter, default_out_dir
+from . import __version__, runtime, validate
+from .errors import RunInterrupted, SSFInputError
+from .io.output import RunWriter, clean_run_dir, default_out_dir, prepare_out_dir, remove_created
 from .scene import Context, load_scene, resolve_params
 from .progress import RunProgress
 from .schedule import EverySteps
+
+#: default wall time between checkpoints (s)
+DEFAULT_CHECKPOINT_S = 300.0
+#: the entropy of mixing is not meaningful with fewer occupied cells or grains per cell
+ENTROPY_MIN_CELLS = 8
+ENTROPY_MIN_PER_CELL = 10
+#: longest run accepted: 1e9 s of simulated time (30 years), 1e7 rotations
+MAX_DURATION_S = 1e9
+MAX_ROTATIONS = 1e7
+#: largest step count of one kernel launch (an i32 kernel argument)
+MAX_CHUNK_STEPS = 2 ** 31 - 1
 
 
 def _versions() -> dict:
@@ -31,76 +60,299 @@ def _versions() -> dict:
     return out
 
 
+class _StopSignals:
+    """SIGINT/SIGTERM -> RunInterrupted while armed (main thread only); while disarmed (the
+    clean-up after a run) a signal is only recorded, so that the outputs are completed."""
+
+    def __init__(self):
+        self.armed = True
+        self.received = None
+        self._old = {}
+
+    def _handle(self, signum, frame):
+        if self.received is None:
+            self.received = signum
+        if self.armed:
+            self.armed = False
+            raise RunInterrupted(signum)
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                try:
+                    self._old[sig] = signal.signal(sig, self._handle)
+                except (ValueError, OSError):
+                    pass
+        return self
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _check_args(a: dict) -> dict:
+    """Type, finiteness and range of every run_scene argument (validate.py)."""
+    v = validate
+    out = dict(a)
+    out["scene_name"] = v.text("scene", a["scene_name"])
+    if a["overrides"] is not None and not hasattr(a["overrides"], "items"):
+        v.refuse("overrides", a["overrides"], "a dict of scene parameter name -> value")
+    if a["rotations"] is not None and a["duration_s"] is not None:
+        raise SSFInputError("rotations and duration are both given; allowed: either --rotations or "
+                            "--duration, not both")
+    out["rotations"] = v.real("rotations", a["rotations"], lo=0.0, hi=MAX_ROTATIONS, allow_none=True)
+    out["duration_s"] = v.real("duration", a["duration_s"], lo=0.0, hi=MAX_DURATION_S, unit="s",
+                               allow_none=True)
+    if a["out_dir"] is not None:
+        out["out_dir"] = v.text("out", a["out_dir"])
+    out["frames"] = v.integer("frames", a["frames"], lo=0, hi=10 ** 6, allow_none=True)
+    v.choice("movie", a["movie"], ("mp4", "gif", "none"))
+    for k in ("live", "unsafe", "progress", "overwrite", "resume"):
+        out[k] = v.flag(k, a[k])
+    v.choice("arch", a["arch"], runtime.ARCHES)
+    if a["arch"] == "cuda" and not runtime._has_nvidia():
+        v.refuse("arch", "cuda", "cpu or auto on this machine (no NVIDIA device found)", "is not available")
+    v.choice("precision", a["precision"], runtime.PRECISIONS)
+    out["seed"] = v.integer("seed", a["seed"], lo=0, hi=2 ** 31 - 1)
+    out["dt"] = v.real("dt", a["dt"], lo=0.0, lo_open=True, unit="s", allow_none=True)
+    out["metrics_every_s"] = v.real("metrics_every_s", a["metrics_every_s"], lo=0.0, lo_open=True,
+                                    unit="s", allow_none=True)
+    out["checkpoint_every_s"] = v.real("checkpoint_every", a["checkpoint_every_s"], lo=0.0, unit="s",
+                                       allow_none=True)
+    for k in ("stop_when", "log"):
+        if a[k] is not None and not callable(a[k]):
+            v.refuse(k, a[k], "a callable")
+    if out["resume"] and out["overwrite"]:
+        raise SSFInputError("--resume and --overwrite are both given; allowed: one of them")
+    if out["resume"] and not out["out_dir"]:
+        raise SSFInputError("--resume needs the run folder; allowed: --resume DIR (a folder holding "
+                            "checkpoint.npz)")
+    return out
+
+
+def _resume_args(a: dict, meta: dict, scene) -> dict:
+    """The arguments a resumed run continues with: the checkpoint's; what the caller gave
+    explicitly (scene, overrides, run length) must agree with them."""
+    st = meta["args"]
+    if scene.NAME != st["scene"]:
+        validate.refuse("scene", a["scene_name"], f"the checkpoint's scene {st['scene']!r}",
+                        "does not match the resumed run")
+    prms = {p.name: p for p in scene.PARAMS}
+    for k, val in (a["overrides"] or {}).items():
+        if k in prms and k in st["params"] and prms[k].parse(val) != st["params"][k]:
+            validate.refuse(f"--set {k}", val, f"the resumed run's value {st['params'][k]!r} "
+                            "(a resumed run keeps its parameters)", "differs from the checkpoint")
+    if a["rotations"] is not None and not (st["rotations"] and math.isclose(a["rotations"], st["rotations"])):
+        validate.refuse("rotations", a["rotations"], f"the resumed run's {st['rotations']}",
+                        "differs from the checkpoint")
+    if a["duration_s"] is not None and not math.isclose(a["duration_s"], st["duration_s"]):
+        validate.refuse("duration", a["duration_s"], f"the resumed run's {st['duration_s']} s",
+                        "differs from the checkpoint")
+    out = dict(a)
+    defaults = {p.name: p.default for p in scene.PARAMS}
+    out.update(overrides={k: v for k, v in st["params"].items() if k not in defaults or v != defaults[k]},
+               rotations=None,
+               duration_s=st["duration_s"], frames=st["frames"], movie=st["movie"], arch=st["arch"],
+               precision=st["precision"], seed=st["seed"], dt=st["dt"], unsafe=st["unsafe"],
+               metrics_every_s=st["metrics_every_s"])
+    if a["checkpoint_every_s"] is None:
+        out["checkpoint_every_s"] = st.get("checkpoint_every_s")
+    return out
+
+
+def _early_rotation_check(scene, params, rotations):
+    """--rotations on a drum at rest (rpm = 0) is refused before building; a scene without a
+    turning drum is refused once built (Setup.omega)."""
+    if rotations is None:
+        return
+    if any(p.name == "rpm" for p in scene.PARAMS) and params.get("rpm") == 0:
+        validate.refuse("rotations", rotations, "--duration SECONDS for a drum at rest",
+                        "needs a turning drum (rpm = 0)")
+
+
+def _entropy_warning(setup) -> str | None:
+    """A warning when the entropy grid has too few cells or too few grains per cell for the
+    entropy of mixing to mean much (small N)."""
+    ent = setup.analysis.get("entropy") if setup.analysis else None
+    model = setup.model
+    if not ent or model.n_grains == 0 or not ent.get("cell_size"):
+        return None
+    x, h = np.asarray(model.x, float), float(ent["cell_size"])
+    if ent.get("n_slices"):
+        yr = ent.get("axis_range") or (x[:, 1].min(), x[:, 1].max() + 1e-12)
+        sl = np.clip(((x[:, 1] - yr[0]) / ((yr[1] - yr[0]) / ent["n_slices"])).astype(int), 0,
+                     ent["n_slices"] - 1)
+        idx = np.column_stack([np.floor((x[:, [0, 2]] - x[:, [0, 2]].min(0)) / h), sl])
+    else:
+        idx = np.floor((x - x.min(0)) / h)
+    _, counts = np.unique(idx.astype(np.int64), axis=0, return_counts=True)
+    cells, mean = len(counts), float(counts.mean())
+    if cells >= ENTROPY_MIN_CELLS and mean >= ENTROPY_MIN_PER_CELL:
+        return None
+    return (f"entropy of mixing: {model.n_grains} grains fill {cells} cells of {h * 1e3:.3g} mm "
+            f"({mean:.1f} grains per cell); with fewer than {ENTROPY_MIN_CELLS} cells of "
+            f"{ENTROPY_MIN_PER_CELL} grains or more the entropy and the mixing time are not "
+            "meaningful: use more grains (n_particles)")
+
+
+def _fmt_s(s: float) -> str:
+    if s < 120:
+        return f"{s:.3g} s"
+    if s < 7200:
+        return f"{s / 60:.3g} min"
+    return f"{s / 3600:.3g} h"
+
+
+def _memory_check(scene, params, est: dict) -> dict:
+    """Refuse a run that does not fit the machine, naming the parameter that drives it."""
+    from . import resources
+    names = [p.name for p in scene.PARAMS]
+    drv = est["driver"]
+    if drv == "grid":
+        size = [k for k in ("diameter", "length", "width", "headroom", "cylinder_radius") if k in names]
+        what = f"the cell grid ({est['grid_cells']:.3g} cells, {resources.gib(est['grid_bytes'])})"
+        advice = f"reduce {' or '.join(size) if size else 'the size of the domain'}"
+    elif drv == "trajectory":
+        what = f"the stored trajectory ({resources.gib(est['trajectory_bytes'])})"
+        store = [k for k in ("store_every", "store_trajectory") if k in names]
+        advice = f"store positions less often ({' / '.join(store) or 'interval'}) or run shorter"
+    else:
+        what = f"{est['particles']} grains and {est['geometry_particles']} geometry particles"
+        advice = ("reduce n_particles" if "n_particles" in names else "use fewer grains")
+    return resources.check_fits(est["total_bytes"], what, advice)
+
+
 def run_scene(scene_name: str, overrides: dict | None = None, rotations: float | None = None,
               duration_s: float | None = None, out_dir: str | Path | None = None,
               frames: int | None = None, movie: str = "mp4", live: bool = False,
               arch: str = "cpu", precision: str = runtime.DEFAULT_PRECISION, seed: int = 0,
               dt: float | None = None, unsafe: bool = False, progress: bool = True,
-              metrics_every_s: float | None = None, stop_when=None, log=print) -> dict:
+              metrics_every_s: float | None = None, stop_when=None, log=print,
+              overwrite: bool = False, resume: bool = False,
+              checkpoint_every_s: float | None = None) -> dict:
     """Run a scene; see the module docstring. `stop_when(row) -> bool` (optional) ends the run
     early after a metrics sample (e.g. once the entropy passes a threshold)."""
-    scene = load_scene(scene_name)
-    params = resolve_params(scene, overrides or {})
-    if rotations is not None and duration_s is not None:
-        raise SSFInputError("give either --rotations or --duration, not both")
-    if rotations is not None and not rotations >= 0:
-        raise SSFInputError(f"rotations must be >= 0; got {rotations}")
-    if duration_s is not None and not duration_s >= 0:
-        raise SSFInputError(f"duration must be >= 0 s; got {duration_s}")
-    if movie not in ("mp4", "gif", "none"):
-        raise SSFInputError(f"movie must be mp4, gif or none; got {movie!r}")
-    if frames is not None and frames < 0:
-        raise SSFInputError(f"frames must be >= 0; got {frames}")
-    concrete = runtime.resolve_arch(arch)
-    if precision not in runtime.PRECISIONS:
-        raise SSFInputError(f"precision must be f32 or f64; got {precision!r}")
+    a = _check_args(dict(scene_name=scene_name, overrides=overrides, rotations=rotations,
+                         duration_s=duration_s, out_dir=out_dir, frames=frames, movie=movie,
+                         live=live, arch=arch, precision=precision, seed=seed, dt=dt, unsafe=unsafe,
+                         progress=progress, metrics_every_s=metrics_every_s, stop_when=stop_when,
+                         log=log, overwrite=overwrite, resume=resume,
+                         checkpoint_every_s=checkpoint_every_s))
+    ck = None
+    scene = load_scene(a["scene_name"])
+    if a["resume"]:
+        from . import checkpoint
+        prepare_out_dir(a["out_dir"], resume=True)
+        for stale in Path(a["out_dir"]).glob(".*.tmp"):   # left by a kill while writing
+            stale.unlink()
+        ck = checkpoint.load(Path(a["out_dir"]) / checkpoint.FILE_NAME)
+        try:
+            done_before = json.loads((Path(a["out_dir"]) / "summary.json").read_text()).get("status")
+        except (OSError, ValueError):
+            done_before = None
+        if ck["meta"].get("status") == "completed" or done_before == "completed":
+            validate.refuse("--resume", a["out_dir"], "a run that was stopped before its end",
+                            "holds a completed run")
+        a = _resume_args(a, ck["meta"], scene)
+    params = resolve_params(scene, a["overrides"] or {})
+    _early_rotation_check(scene, params, a["rotations"])
+    concrete = runtime.resolve_arch(a["arch"])
+    out = Path(a["out_dir"]) if a["out_dir"] else default_out_dir(scene.NAME)
+    created = [] if a["resume"] else prepare_out_dir(out, overwrite=a["overwrite"])
+    with _StopSignals() as stop:
+        try:
+            return _run(scene, params, a, concrete, out, created, ck, stop)
+        finally:
+            stop.armed = False
 
+
+def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
+    log, precision, seed, dt, unsafe = a["log"], a["precision"], a["seed"], a["dt"], a["unsafe"]
+    rotations, duration_s, frames, live = a["rotations"], a["duration_s"], a["frames"], a["live"]
+    stop_when = a["stop_when"]
     t_start = time.perf_counter()
-    runtime.init(concrete, precision, seed=seed)
-    ctx = Context(seed=seed, arch=concrete, precision=precision, dt=dt, unsafe=unsafe, log=log)
-    t_setup = time.perf_counter()
-    setup = scene.build(params, ctx)
-    from .engine import Simulation
-    sim = (setup.simulation or Simulation)(setup.model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
-    setup_s = time.perf_counter() - t_setup
+    warnings_ = []
+    try:   # until the run starts: a refusal or a stop leaves no folder behind
+        runtime.init(concrete, precision, seed=seed)
+        ctx = Context(seed=seed, arch=concrete, precision=precision, dt=dt, unsafe=unsafe, log=log)
+        t_setup = time.perf_counter()
+        setup = scene.build(params, ctx)
+        model = setup.model
+        if model.n_grains == 0 and not getattr(scene, "ALLOW_EMPTY", False):
+            src = [f"{k} = {params[k]!r}" for k in ("n_particles", "init_file", "particles")
+                   if k in params and params[k] not in ("", None)]
+            raise SSFInputError(f"scene {scene.NAME!r} built no grains ({', '.join(src) or 'its parameters'}); "
+                                "allowed: at least one grain (a scene that may run empty sets ALLOW_EMPTY = True)")
+        w = _entropy_warning(setup)
+        if w:
+            warnings_.append(w)
 
-    default = getattr(scene, "DEFAULT_RUN", {"duration_s": 1.0})
-    if callable(default):  # a scene whose default length depends on its parameters
-        default = default(params)
-    if rotations is None and duration_s is None:
-        rotations = default.get("rotations")
-        duration_s = default.get("duration_s")
-    if rotations is not None:
-        if not setup.omega:
-            raise SSFInputError(f"scene {scene.NAME!r} does not rotate: use --duration SECONDS")
-        duration_s = rotations * 2 * math.pi / abs(setup.omega)
-    n_steps = int(round(duration_s / sim.dt))
-    n_frames = frames if frames is not None else 60
-    metrics_every_s = metrics_every_s or (duration_s / 100 if duration_s > 0 else 1.0)
-    metric_every = max(1, int(round(metrics_every_s / sim.dt)))
-    frame_every = max(1, n_steps // max(n_frames - 1, 1)) if n_frames > 1 else n_steps + 1
+        default = getattr(scene, "DEFAULT_RUN", {"duration_s": 1.0})
+        if callable(default):  # a scene whose default length depends on its parameters
+            default = default(params)
+        if rotations is None and duration_s is None:
+            rotations = default.get("rotations")
+            duration_s = default.get("duration_s")
+        if rotations is not None:
+            if not setup.omega:
+                raise SSFInputError(f"rotations = {rotations:g} is not available: scene {scene.NAME!r} "
+                                    "does not rotate; allowed: --duration SECONDS")
+            duration_s = rotations * 2 * math.pi / abs(setup.omega)
+        duration_s = validate.real("duration", duration_s, lo=0.0, hi=MAX_DURATION_S, unit="s")
+        from . import resources
+        from .material import choose_dt
+        dt_est = choose_dt(model.material, dt, unsafe)[0]   # refuses an unsafe dt before allocating
+        n_frames = frames if frames is not None else 60
+        kernel = setup.sim_kwargs.get("kernel") or ("parallel" if concrete != "cpu" else "serial")
+        est = resources.estimate(model, precision, kernel, duration_s, dt_est, n_frames,
+                                 getattr(setup.view, "width_px", 480))
+        est.update(_memory_check(scene, params, est))
 
-    out = Path(out_dir) if out_dir else default_out_dir(scene.NAME)
-    writer = RunWriter(out)
+        from .engine import Simulation
+        sim = (setup.simulation or Simulation)(model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
+        setup_s = time.perf_counter() - t_setup
+        n_steps = int(round(duration_s / sim.dt))
+        metrics_every_s = a["metrics_every_s"] or (duration_s / 100 if duration_s > 0 else 1.0)
+        metric_every = max(1, int(round(metrics_every_s / sim.dt)))
+        if metric_every > MAX_CHUNK_STEPS:
+            validate.refuse("metrics interval", metrics_every_s,
+                            f"at most {MAX_CHUNK_STEPS} steps ({MAX_CHUNK_STEPS * sim.dt:.3g} s) between "
+                            "samples: a shorter duration or metrics_every_s", "is too long")
+        frame_every = max(1, n_steps // max(n_frames - 1, 1)) if n_frames > 1 else n_steps + 1
+        if ck is not None:
+            st = ck["meta"]
+            if (st["n_steps"], st["metric_every"], st["frame_every"], st["particles"]) != \
+                    (n_steps, metric_every, frame_every, sim.n):
+                raise SSFInputError(f"--resume: the checkpoint's run ({st['particles']} grains, {st['n_steps']} "
+                                    f"steps) does not match the rebuilt one ({sim.n} grains, {n_steps} steps); "
+                                    "allowed: the same scene, parameters and code version")
+    except BaseException:
+        remove_created(created)
+        raise
+
+    if a["overwrite"]:
+        clean_run_dir(out)      # the previous run goes only now that the new one is ready
+    writer = RunWriter(out, rows=ck["run_state"]["rows"] if ck else None)
     from .io.movie import FrameWriter
-    frames_w = FrameWriter(out, movie=movie if n_frames > 0 else "none")
+    frames_w = FrameWriter(out, movie=a["movie"] if n_frames > 0 else "none")
     from .analysis_run import RunAnalysis
     analysis = RunAnalysis(setup, sim, writer)
     viewer = None
-    live_state = None
     if live:
         from .io.live import LiveView
         viewer = LiveView.try_open(f"ssf_taichi: {scene.NAME}", (setup.view.width_px, setup.view.width_px))
     live_state = None if not live else ("opened" if viewer is not None else "unavailable (headless)")
+    ck_every = DEFAULT_CHECKPOINT_S if a["checkpoint_every_s"] is None else a["checkpoint_every_s"]
 
     summary = dict(scene=scene.NAME, scene_file=str(scene.PATH), status="running",
                    parameters={k: dict(value=v, unit=next(p.unit for p in scene.PARAMS if p.name == k))
                                for k, v in params.items()},
                    parameters_si=setup.parameters_si, arch=concrete, precision=precision, seed=seed,
                    particles=sim.n, geometry_particles=sim.ng,
-                   modules=[m.name for m in setup.model.modules],
+                   modules=[m.name for m in model.modules],
                    dt_s=sim.dt, dt_source="user" if dt else "default", unsafe=unsafe,
-                   dt_limits_s=sim.limits, material=setup.model.material.as_dict(),
+                   dt_limits_s=sim.limits, material=model.material.as_dict(),
                    duration_s=duration_s, rotations=(duration_s * abs(setup.omega) / (2 * math.pi)
                                                      if setup.omega else None),
                    steps=0, wall_time_s=None, particle_steps_per_s=None, setup_time_s=setup_s,
@@ -109,11 +361,23 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                                "settling, sampling, rendering and writing are excluded; "
                                "particle_steps_per_s counts grains (geometry particles separately)",
                    command=" ".join(sys.argv),
+                   resources=est, warnings=warnings_,
+                   checkpoint_every_s=ck_every or None,
                    results=dict(setup.results))
+    if ck is not None:
+        summary["resumed"] = list(ck["run_state"].get("resumed", [])) + [
+            dict(from_step=int(ck["meta"]["step"]), from_time_s=ck["meta"]["time_s"])]
     writer.summary(summary)
     log(f"{scene.NAME}: {sim.n} grains, {sim.ng} geometry particles, dt = {sim.dt:.3g} s "
         f"({summary['dt_source']}; limit {sim.limits['dt_limit']:.3g} s), {n_steps} steps "
         f"({duration_s:.3g} s) -> {out}")
+    log(f"  estimate: memory {resources.gib(est['total_bytes'])} ({est['grid_cells']:.3g} grid cells "
+        f"{resources.gib(est['grid_bytes'])}, particles and lists "
+        f"{resources.gib(est['state_bytes'] + est['neighbour_list_bytes'] + est['force_term_bytes'])}, "
+        f"modules {resources.gib(est['module_bytes'] + est['trajectory_bytes'])}; "
+        f"{resources.gib(est['available_bytes'] or 0)} available), DEM time ~{_fmt_s(est['dem_time_s'])}")
+    for w in warnings_:
+        log(f"warning: {w}")
 
     def sample_metrics(_sim=None):
         analysis.sample()
@@ -135,20 +399,54 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             writer_s[0] += time.perf_counter() - t0
         return act
 
-    t_wall = 0.0
+    t_wall = float(ck["run_state"]["t_wall"]) if ck else 0.0
+    resumed_list = summary.get("resumed", [])
+
+    def write_checkpoint(status="running"):
+        from . import checkpoint
+        run_state = dict(rows=writer.rows, frames=frames_w.n_frames, profiles=analysis.profiles,
+                         t_wall=t_wall, resumed=resumed_list,
+                         stopped_early=bool(summary.get("stopped_early")))
+        meta = dict(status=status, step=sim.step_count, time_s=sim.t, n_steps=n_steps,
+                    metric_every=metric_every, frame_every=frame_every, particles=sim.n,
+                    versions=summary["versions"],
+                    args=dict(scene=scene.NAME, scene_file=str(scene.PATH), params=params,
+                              rotations=summary["rotations"], duration_s=duration_s, frames=frames,
+                              movie=a["movie"], arch=a["arch"], precision=precision, seed=seed, dt=dt,
+                              unsafe=unsafe, metrics_every_s=a["metrics_every_s"],
+                              checkpoint_every_s=ck_every))
+        checkpoint.save(out / checkpoint.FILE_NAME, sim, run_state, meta)
+        summary["checkpoint"] = dict(file=checkpoint.FILE_NAME, step=sim.step_count, time_s=sim.t)
+        writer.summary(summary)
+
     error = None
     compile_s = None
-    bar = RunProgress(n_steps, sim.n, enabled=progress)
+    bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
     try:
-        sample_metrics()
-        if n_frames > 0 or viewer is not None:
-            sample_frame()
-        compile_s = sim.warmup()
+        if ck is None:
+            sample_metrics()
+            if n_frames > 0 or viewer is not None:
+                sample_frame()
+            compile_s = sim.warmup()
+        else:
+            compile_s = sim.warmup()    # compiles (a parallel warm-up steps once): before the restore
+            from .checkpoint import restore
+            restore(sim, ck["fields"], ck["host"])
+            analysis.profiles = list(ck["run_state"]["profiles"])
+            n_done = int(ck["run_state"]["frames"])
+            frames_w.frames = [frames_w.frames_dir / f"frame_{k:05d}.png" for k in range(n_done)]
+            for f in frames_w.frames_dir.glob("frame_*.png"):
+                if f not in frames_w.frames:
+                    f.unlink()
+            log(f"resumed at step {sim.step_count} (t = {sim.t:.6g} s) from {out / 'checkpoint.npz'}")
         sim.schedule.add(EverySteps(metric_every), timed(sample_metrics), name="metrics")
+        from .io.exports import attach_run_exports   # streamed trajectory, --vtk-every (io/exports.py)
+        attach_run_exports(sim, out, summary, wrap=timed)
         if viewer is not None or n_frames > 1:
             sim.schedule.add(EverySteps(frame_every if n_frames > 1 else metric_every),
                              timed(sample_frame), name="frames")
         done = sim.step_count
+        last_ck = time.monotonic()
         while done < n_steps:
             nxt = min(n_steps, done + metric_every)
             t0, w0 = time.perf_counter(), writer_s[0]
@@ -161,13 +459,17 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):
                 summary["stopped_early"] = True
                 break
-    except SimulationError as e:
-        error = e
-    except KeyboardInterrupt as e:
-        error = e
-    except BaseException as e:  # a bug or a backend failure: record it, keep the outputs, re-raise
-        error = e
+            if ck_every and done < n_steps and time.monotonic() - last_ck >= ck_every:
+                try:
+                    write_checkpoint()
+                except Exception as exc:  # a full disk must not end the run: say so, go on
+                    summary["checkpoint_error"] = repr(exc)
+                    log(f"warning: checkpoint not written: {exc!r}")
+                last_ck = time.monotonic()
+    except BaseException as e:  # a SimulationError, a stop signal, a bug or a backend failure:
+        error = e               # record it, keep the outputs, re-raise
     finally:
+        stop.armed = False      # a second signal must not cut the clean-up short
         bar.close()
         movie_path = frames_w.close()
         if viewer is not None:
@@ -184,9 +486,14 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
         except Exception as exc:  # analysis of a partial run must not hide the run's own error
             summary["results"]["analysis_error"] = repr(exc)
             if error is None:
-                raise
+                error = exc
         if error is None:
             summary["status"] = "completed"
+            if ck_every:
+                try:
+                    write_checkpoint("completed")
+                except Exception as exc:  # the results stand without a final checkpoint
+                    summary["checkpoint_error"] = repr(exc)
         else:
             summary["status"] = "interrupted" if isinstance(error, KeyboardInterrupt) else "failed"
             summary["error"] = str(error) or type(error).__name__

@@ -4,6 +4,9 @@ Contract: `init()` must be called before any field is created (no field exists a
 anywhere in the package). `real()` returns the Taichi float type chosen for DEM state.
 `arch="auto"` picks CUDA only when an NVIDIA device node exists, and otherwise the CPU: on
 machines without a GPU, `ti.gpu` can crash inside Taichi's OpenGL probe, so it is never asked for.
+Taichi's start-up banner (`[Taichi] version ...` at import, `[Taichi] Starting on arch=...` in
+`ti.init`) is kept out of the output unless `set_verbose(True)` (the CLI's --verbose) or the
+environment variable ENABLE_TAICHI_HEADER_PRINT=1 asks for it.
 """
 from __future__ import annotations
 
@@ -11,12 +14,26 @@ import os
 import shutil
 
 os.environ.setdefault("TI_SKIP_VERSION_CHECK", "ON")
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")   # read by taichi at import
 
 ARCHES = ("auto", "cpu", "cuda", "vulkan")
 PRECISIONS = ("f32", "f64")
 DEFAULT_PRECISION = "f64"  # f32 halves memory traffic but loses tiny overlaps and heat increments
 
 _state = {"arch": None, "precision": None, "threads": None}
+_verbose = {"on": os.environ.get("ENABLE_TAICHI_HEADER_PRINT", "0").lower() not in ("0", "false", "f")}
+
+
+def set_verbose(on: bool = True) -> None:
+    """Show Taichi's start-up lines (version banner now, arch line at each init) or hide them."""
+    was_on, _verbose["on"] = _verbose["on"], bool(on)
+    if on and not was_on:
+        try:
+            from taichi._lib.utils import _print_taichi_header  # private; the banner itself
+            _print_taichi_header()
+        except Exception:  # noqa: BLE001 - a banner is not worth failing for
+            import taichi as ti
+            print(f"[Taichi] version {'.'.join(map(str, ti.__version__))}")
 
 
 def _has_nvidia() -> bool:
@@ -51,7 +68,13 @@ def init(arch: str = "cpu", precision: str = DEFAULT_PRECISION, seed: int = 0,
                   debug=debug, log_level=ti.WARN, offline_cache=True)
     if concrete == "cpu" and cpu_threads:
         kwargs["cpu_max_num_threads"] = int(cpu_threads)
-    ti.init(**kwargs)
+    if _verbose["on"]:
+        ti.init(**kwargs)
+    else:   # `[Taichi] Starting on arch=...` is a plain print in ti.init
+        import contextlib
+        import io
+        with contextlib.redirect_stdout(io.StringIO()):
+            ti.init(**kwargs)
     if concrete != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise SSFInputError(f"arch {concrete!r} is not available on this machine; use --arch cpu")
     _state.update(arch=concrete, precision=precision,

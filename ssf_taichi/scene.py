@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import math
+import numbers
 import os
 import pkgutil
 from dataclasses import dataclass, field
@@ -51,19 +53,55 @@ class Param:
         return f"a {type(self.default).__name__}"
 
     def parse(self, value):
+        """Text (from --set) or a typed value (Python API) -> the value in the default's type,
+        checked: finite, in range, one of the choices; SSFInputError naming the parameter."""
         if isinstance(value, str):
             value = self._from_text(value)
+        value = self._typed(value)
         if self.choices is not None and value not in self.choices:
             raise SSFInputError(f"scene parameter {self.name} = {value!r} is not allowed; "
                                 f"allowed: {self.allowed()}")
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            if (self.lo is not None or self.hi is not None) and value != value:
-                raise SSFInputError(f"scene parameter {self.name} = {value} is not a number; "
+            if not math.isfinite(value):
+                raise SSFInputError(f"scene parameter {self.name} = {value} is not a finite number; "
                                     f"allowed: {self.allowed()}")
             if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
                 raise SSFInputError(f"scene parameter {self.name} = {value} {self.unit} is out of "
                                     f"range; allowed: {self.allowed()}")
         return value
+
+    def _typed(self, value):
+        """The value converted to the default's kind (bool, int, float, text); refused if it is
+        of another kind (a float 2.5 for an integer, a number for a file name, ...)."""
+        d = self.default
+        bad = SSFInputError(f"scene parameter {self.name} = {value!r} is not valid; "
+                            f"allowed: {self.allowed()}")
+        if self.choices is not None and value in self.choices:
+            return value
+        if isinstance(d, bool):
+            if isinstance(value, bool) or type(value).__name__ == "bool_":
+                return bool(value)
+            raise bad
+        if isinstance(d, (int, float)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise bad
+            if isinstance(d, int):
+                if isinstance(value, numbers.Integral):
+                    return int(value)
+                f = float(value)
+                if math.isfinite(f) and f == int(f):
+                    return int(f)
+                if not math.isfinite(f):
+                    return f          # refused below as not finite
+                raise bad
+            return float(value)
+        if value is None or isinstance(value, str):
+            return value
+        if isinstance(value, os.PathLike):
+            return os.fspath(value)
+        if self.choices is not None:
+            return value              # refused by the choices check
+        raise bad
 
     def _from_text(self, text: str):
         d = self.default
@@ -76,7 +114,10 @@ class Param:
                     return False
                 raise ValueError
             if isinstance(d, int):
-                return int(text)
+                try:
+                    return int(text)
+                except ValueError:
+                    return float(text)   # 1e3 is taken, 2.5 and nan are refused by _typed
             if isinstance(d, float):
                 return float(text)
             if self.choices is not None and all(isinstance(c, (int, float)) for c in self.choices):
@@ -84,6 +125,8 @@ class Param:
         except ValueError:
             raise SSFInputError(f"scene parameter {self.name} = {text!r} is not valid; "
                                 f"allowed: {self.allowed()}") from None
+        if self.choices is not None and text in self.choices:
+            return text           # a choice named 'none' is the text, not None
         if text.lower() in ("none", "null", ""):
             return None
         return text
@@ -209,9 +252,44 @@ def load_scene(name_or_path: str):
     return mod
 
 
+#: scene parameters that name input files, by parameter name: kind and allowed suffixes
+FILE_PARAMS = {
+    "init_file": ("particles", (".csv", ".txt", ".npz")),
+    "particles": ("particles", (".csv", ".txt", ".npz")),
+    "trajectory": ("trajectory", (".npz", ".h5", ".hdf5")),
+    "wall_csv": ("table", (".csv", ".txt")),
+    "fit_csv": ("table", (".csv", ".txt")),
+}
+
+
+def check_input_files(scene, p: dict):
+    """Input files named by parameters (FILE_PARAMS, or Param names of a user scene that end
+    in `_file`): they must exist and be readable files of a supported type; particle files and
+    trajectories are read and checked in full (cheap, numpy only). Run before anything is built."""
+    from . import validate
+    for prm in scene.PARAMS:
+        value = p.get(prm.name)
+        if not isinstance(value, str) or not value.strip():
+            continue
+        kind, suffixes = FILE_PARAMS.get(prm.name, (None, None))
+        if kind is None and not prm.name.endswith("_file"):
+            continue
+        path = validate.input_file(f"scene parameter {prm.name}", value, suffixes)
+        if kind == "particles":
+            from .fill import load_particle_file
+            load_particle_file(path, None, what=f"scene parameter {prm.name}")
+        elif kind == "trajectory":
+            validate.check_trajectory_file(path, what=f"scene parameter {prm.name}")
+
+
 def resolve_params(scene, overrides: dict[str, Any]) -> dict:
     """Defaults overridden by `overrides` (text or typed); unknown keys are an error."""
     params = {p.name: p for p in scene.PARAMS}
+    if overrides is None:
+        overrides = {}
+    if not hasattr(overrides, "items") or not all(isinstance(k, str) for k in overrides):
+        raise SSFInputError(f"scene overrides = {overrides!r} is not allowed; allowed: a dict of "
+                            "parameter name -> value")
     unknown = [k for k in overrides if k not in params]
     if unknown:
         raise SSFInputError(f"unknown parameter(s) {', '.join(unknown)} for scene {scene.NAME!r}; "
@@ -222,6 +300,7 @@ def resolve_params(scene, overrides: dict[str, Any]) -> dict:
     check = getattr(scene, "check_params", None)
     if check:
         check(out)
+    check_input_files(scene, out)
     return out
 
 

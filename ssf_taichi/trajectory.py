@@ -8,10 +8,18 @@ ch. 5) to study parameters fast, and fitted alpha on a static bed. Contract:
       grid, and only when something moved. `contacts_key` changes whenever positions change, so
       modules may cache their contact sets on it.
   `Trajectory(times_s (F,), x (F, N, dim), geom_x (F, G, dim) or None, radius (N,))`, with
-      `save(path)` / `Trajectory.load(path)` (npz).
+      `save(path)` / `Trajectory.load(path)`: HDF5 (.h5, io/trajectory_h5.py) or npz (older
+      runs; still loaded). A loaded HDF5 trajectory is lazy: x, v, geom_x are h5py datasets read
+      on indexing (`x[k]` one frame; ReplaySimulation reads only the frames it loads);
+      `blocks(max_bytes)` yields (start, stop, t, x, v) numpy blocks of frames for analyses
+      that go through every frame (analysis/pept.py); `close()` closes the file.
   `TrajectoryRecorder(interval_s)`: a PhysicsModule named 'trajectory' that stores the grain (and
-      geometry) positions at t = 0 and every interval_s; `trajectory()` returns them and the run
-      driver's `plots(writer)` hook writes `trajectory.npz` into the run folder.
+      geometry) positions at t = 0 and every interval_s. In a run (the driver calls
+      `bind_output(run folder)`) the frames go to disk as they are taken, into
+      `trajectory.h5` (chunked, compressed), so memory does not grow with the run; outside a run
+      they stay in memory (as does a recorder whose filename ends in .npz, written at the end).
+      `trajectory()` returns them (lazily from the file when streamed); the run driver's
+      `plots(writer)` hook closes the file (or writes the in-memory frames into the run folder).
   `ReplaySimulation(model, trajectory, loop=False)`: a FrozenSimulation whose positions follow the
       stored frames: at every module update the frame nearest in time is loaded (zero-order hold
       of the contact set between frames); with loop=True, past its end the part from
@@ -68,14 +76,48 @@ class Trajectory:
     v: np.ndarray | None = None          # velocities (F, N, dim) m/s, when recorded
     tag: np.ndarray | None = None        # colour tags (N,)
     meta: dict | None = None             # JSON-able run facts (omega_rad_s, tracers, ...)
+    file: object = dataclasses.field(default=None, repr=False, compare=False)   # open h5py.File
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.times_s)
+
+    def blocks(self, max_bytes: int | None = None, velocities: bool = True):
+        """(start, stop, t (B,), x (B, N, dim), v (B, N, dim) or None) numpy float64 blocks of
+        consecutive frames, each under max_bytes (64 MiB by default)."""
+        from .io.trajectory_h5 import MAX_BLOCK_BYTES, frame_blocks
+        n, dim = self.x.shape[1], self.x.shape[2]
+        per_frame = 8 * n * dim * (2 if (velocities and self.v is not None) else 1)
+        for a, b in frame_blocks(self.n_frames, per_frame, max_bytes or MAX_BLOCK_BYTES):
+            v = np.asarray(self.v[a:b], float) if (velocities and self.v is not None) else None
+            yield a, b, np.asarray(self.times_s[a:b], float), np.asarray(self.x[a:b], float), v
+
+    def close(self) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
 
     @property
     def interval_s(self) -> float:
         return float(np.median(np.diff(self.times_s))) if len(self.times_s) > 1 else 0.0
 
     def save(self, path) -> Path:
+        """HDF5 for a .h5 / .hdf5 name (frame by frame, never all in memory), else npz."""
         import json
         path = Path(path)
+        if path.suffix.lower() in (".h5", ".hdf5"):
+            from .io.trajectory_h5 import TrajectoryWriter
+            w = TrajectoryWriter(path, self.radius, self.x.shape[2], dtype=self.x.dtype,
+                                 velocities=self.v is not None,
+                                 n_geometry=self.geom_x.shape[1] if self.geom_x is not None else 0,
+                                 tag=self.tag, meta=self.meta)
+            try:
+                for k in range(self.n_frames):
+                    w.append(self.times_s[k], self.x[k], None if self.v is None else self.v[k],
+                             None if self.geom_x is None else self.geom_x[k])
+            finally:
+                w.close()
+            return path
         extra = {k: getattr(self, k) for k in ("geom_x", "v", "tag") if getattr(self, k) is not None}
         if self.meta is not None:
             extra["meta_json"] = np.asarray(json.dumps(self.meta))
@@ -84,14 +126,13 @@ class Trajectory:
 
     @classmethod
     def load(cls, path) -> "Trajectory":
-        import json
-        path = Path(path)
-        if not path.exists():
-            raise SSFInputError(f"trajectory file {str(path)!r} does not exist")
-        d = np.load(path)
-        get = lambda k: d[k] if k in d else None  # noqa: E731
-        meta = json.loads(str(d["meta_json"])) if "meta_json" in d else None
-        return cls(d["times_s"], d["x"], d["radius"], get("geom_x"), get("v"), get("tag"), meta)
+        from .io.trajectory_h5 import is_hdf5, read_checked
+        if is_hdf5(path):   # lazy: datasets stay in the file
+            d = read_checked(path, "trajectory file")
+            return cls(d["times_s"], d["x"], d["radius"], d["geom_x"], d["v"], d["tag"], d["meta"], d["file"])
+        from .validate import read_trajectory_file
+        d = read_trajectory_file(path, "trajectory file")   # checked: SSFInputError if malformed
+        return cls(d["times_s"], d["x"], d["radius"], d["geom_x"], d["v"], d["tag"], d["meta"])
 
     def frame_index(self, t: float, loop: bool = False, loop_start_s: float | None = None) -> int:
         """Frame nearest to t; past the end with `loop`, the part from loop_start_s (default
@@ -115,7 +156,7 @@ class TrajectoryRecorder(PhysicsModule):
     mixer runs); `meta` is saved with them."""
     name = "trajectory"
 
-    def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.npz", velocities: bool = False,
+    def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.h5", velocities: bool = False,
                  geometry: bool = True, dtype=np.float64, meta: dict | None = None):
         if not interval_s > 0:
             raise SSFInputError(f"trajectory interval must be > 0 s; got {interval_s}")
@@ -124,6 +165,9 @@ class TrajectoryRecorder(PhysicsModule):
         self.velocities, self.geometry, self.dtype = bool(velocities), bool(geometry), dtype
         self.meta = dict(meta or {})
         self.times, self.frames, self.geom, self.vel = [], [], [], []
+        self.count = 0          # frames taken
+        self.path = None        # the HDF5 file frames are streamed to, once bound to a run folder
+        self._store = None      # its open writer
 
     @property
     def interval_s(self) -> float:
@@ -134,12 +178,37 @@ class TrajectoryRecorder(PhysicsModule):
 
     def _record(self, sim, t):
         xa = sim.x.to_numpy()
+        x = xa[:sim.n].astype(self.dtype)
+        v = sim.v.to_numpy()[:sim.n].astype(self.dtype) if self.velocities else None
+        g = xa[sim.n:sim.n + sim.ng].astype(self.dtype) if (sim.ng and self.geometry) else None
+        self.count += 1
+        self._shape = (int(x.shape[1]), 0 if g is None else int(len(g)))   # (dim, geometry particles)
+        if self._store is not None:
+            self._store.append(t, x, v, g)
+            return
         self.times.append(float(t))
-        self.frames.append(xa[:sim.n].astype(self.dtype))
-        if self.velocities:
-            self.vel.append(sim.v.to_numpy()[:sim.n].astype(self.dtype))
-        if sim.ng and self.geometry:
-            self.geom.append(xa[sim.n:sim.n + sim.ng].astype(self.dtype))
+        self.frames.append(x)
+        if v is not None:
+            self.vel.append(v)
+        if g is not None:
+            self.geom.append(g)
+
+    def bind_output(self, out_dir) -> None:
+        """Stream the frames into out_dir/filename from now on (the frames so far go first);
+        a filename not ending in .h5 / .hdf5 keeps them in memory."""
+        if self._store is not None or not str(self.filename).lower().endswith((".h5", ".hdf5")):
+            return
+        from .io.trajectory_h5 import TrajectoryWriter
+        self.path = Path(out_dir) / self.filename
+        dim, n_geom = self._shape
+        # a resumed run (count restored from a checkpoint) continues the file after its frames
+        self._store = TrajectoryWriter(self.path, self.radius, dim, dtype=self.dtype, velocities=self.velocities,
+                                       n_geometry=n_geom, tag=self.tag,
+                                       meta=self.meta or None, keep_frames=self.count - len(self.times))
+        for k, t in enumerate(self.times):
+            self._store.append(t, self.frames[k], self.vel[k] if self.vel else None,
+                               self.geom[k] if self.geom else None)
+        self.times, self.frames, self.geom, self.vel = [], [], [], []
 
     def initialize(self, sim) -> None:
         self.radius = sim.radius.to_numpy()[:sim.n].copy()
@@ -154,12 +223,20 @@ class TrajectoryRecorder(PhysicsModule):
             self._next += self._interval
 
     def trajectory(self) -> Trajectory:
+        if self.path is not None:   # streamed: read lazily from the file
+            if self._store is not None:
+                from .io.trajectory_h5 import open_arrays
+                self._store.flush()
+                d = open_arrays(self._store.file)
+                return Trajectory(d["times_s"], d["x"], d["radius"], d["geom_x"], d["v"], d["tag"], d["meta"])
+            return Trajectory.load(self.path)
         return Trajectory(np.asarray(self.times), np.asarray(self.frames), self.radius,
                           np.asarray(self.geom) if self.geom else None,
                           np.asarray(self.vel) if self.vel else None, self.tag, self.meta or None)
 
     def summary(self, sim) -> dict:
-        return dict(frames=len(self.times), interval_s=self._interval, file=self.filename)
+        return dict(frames=self.count, interval_s=self._interval, file=self.filename,
+                    streamed=self.path is not None)
 
     def nbytes(self) -> int:
         return sum(a.nbytes for lst in (self.frames, self.geom, self.vel) for a in lst)
@@ -167,7 +244,12 @@ class TrajectoryRecorder(PhysicsModule):
     extra_nbytes = nbytes
 
     def plots(self, writer) -> None:
-        self.trajectory().save(writer.dir / self.filename)
+        if self._store is not None:   # streamed: every frame is on disk already
+            self._store.close()
+            self._store = None
+            return
+        if self.path is None:
+            self.trajectory().save(writer.dir / self.filename)
 
 
 def ReplaySimulation(model, trajectory: "Trajectory", loop: bool = False,

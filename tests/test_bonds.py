@@ -330,6 +330,8 @@ def test_bonds2d_scene_reports_aggregates_and_draws_classes(tmp_path, monkeypatc
     np.testing.assert_allclose(tot, 1.0)
     assert b["final"]["frac_large"] == rows["bonds_frac_large"][-1]
     img = iio.imread(tmp_path / "run" / "frames" / "frame_00000.png")
+    from ssf_taichi.io.render import HEADER_PX, LEGEND_PX
+    img = img[HEADER_PX:img.shape[0] - LEGEND_PX]      # the picture, not the legend's swatches
     large = (B.CLASS_RGB[2] * 255 + 0.5).astype(int)
     assert np.any(np.all(np.abs(img[..., :3].astype(int) - large) <= 1, axis=-1))  # a red (large) aggregate
     assert (tmp_path / "run" / "plots" / "aggregates.png").is_file()

@@ -13,7 +13,8 @@ Behaviour documented here:
   between two checks goes unnoticed, and then the grain simply rebounds (e ~ 0.24), no blow-up.
 - Fill level 0.9 runs (D 0.1 m: 307 grains); a fill level the lattice cannot hold is refused with
   SSFInputError naming n_particles; fill > 1 is refused naming fill and its range [0.01, 1].
-- An empty drum (0 grains) runs and writes summary.json and metrics.csv; a single grain runs.
+- An empty drum (0 grains) runs and writes summary.json and metrics.csv when its scene allows it
+  (ALLOW_EMPTY = True; otherwise a run without grains is refused); a single grain runs.
 - Overlapping initial grains: refused by ModelBuilder.finalize beyond 10 % of the contact
   distance (naming the particles); a smaller overlap is resolved (the pair springs apart).
 - Guards: NaN/inf, overlap, kinetic-energy runaway, grid overflow and leaving the domain each
@@ -64,6 +65,7 @@ PROBE_SCENE = textwrap.dedent('''
     from ssf_taichi.walls import DrumMantle, Rotation
 
     NAME = "probe"
+    ALLOW_EMPTY = True   # the empty drum is a case of its own
     PARAMS = [Param("case", "empty", "-", "empty drum or a grain leaving the box",
                     choices=("empty", "flyaway"))]
     DEFAULT_RUN = {"duration_s": 0.02}

@@ -170,7 +170,7 @@ def test_helix_mixer_scene_runs_and_reports_pept(tmp_path, monkeypatch):
     assert len(data["speed_histogram_pct"]) == 50
     from ssf_taichi.io.pept_plots import pept_report
     from ssf_taichi.trajectory import Trajectory
-    again = pept_report(Trajectory.load(tmp_path / "run" / "trajectory.npz"), tmp_path / "again")
+    again = pept_report(Trajectory.load(tmp_path / "run" / "trajectory.h5"), tmp_path / "again")
     assert again["mean_speed_mm_s"] == pytest.approx(r["mean_speed_mm_s"], rel=1e-6)
     from ssf_taichi.cli import main
     assert main(["pept", str(tmp_path / "run"), "--out", str(tmp_path / "cli"), "--tracers", "0"]) == 0

@@ -12,6 +12,9 @@ times t (F,) s; z is the mixer axis), so it can be rerun without the DEM:
                              (mean removed, Hann window, peak refined by a parabola),
   `top_region(x, thickness)` samples within `thickness` of the local bed surface (the highest
                              grain within the same 7 mm rho cell of the frame).
+  `analyse_blocks(traj, omega, tracers, top)` all of the above (and `summary`) accumulated over
+                             blocks of frames of a Trajectory, so a trajectory file read lazily
+                             is never held in memory whole.
 """
 from __future__ import annotations
 
@@ -122,3 +125,68 @@ def summary(t, x, v, omega: float, tracers, top_thickness: float, top=None) -> d
                 tracer_z_frequency_median_Hz=f_med, tracer_z_period_s=(1.0 / f_med if f_med > 0 else None),
                 blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None),
                 samples=int(s.size), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+
+
+def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes: int | None = None) -> dict:
+    """Everything the PEPT report needs, read block by block from a Trajectory (`blocks()`; a
+    lazily loaded trajectory file is never held in memory whole), in two passes (extents, then
+    sums). Equal to the array functions on all frames up to round-off: `summary` (its dict),
+    hist / hist_top (`speed_histogram` of all samples and of the top region: edges, percent),
+    radial (`radial_velocity_map` over the data's rho and z extent), occupancy (`occupancy` on
+    CELL_M cells over the data's box), and the tracers' positions t (F,), tracer_x (F, K, 3)."""
+    tracers = list(tracers)
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    rho_max = 0.0
+    for _a, _b, _t, x, _v in traj.blocks(max_bytes, velocities=False):
+        p = x.reshape(-1, 3)
+        lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
+        rho_max = max(rho_max, float(np.hypot(p[:, 0], p[:, 1]).max()))
+    edges = np.arange(0.0, MAX_MM_S + 0.5 * BIN_MM_S, BIN_MM_S)
+    re = np.arange(0.0, rho_max + 1e-12 + CELL_M, CELL_M)
+    ze = np.arange(lo[2], hi[2] + 1e-12 + CELL_M, CELL_M)
+    oe = [np.arange(l, h + CELL_M, CELL_M) for l, h in zip(lo, hi)]
+    cnt_all = np.zeros(len(edges) - 1)
+    cnt_top = np.zeros(len(edges) - 1)
+    rc = np.zeros((len(re) - 1, len(ze) - 1))
+    rsr, rsz = np.zeros_like(rc), np.zeros_like(rc)
+    occ = np.zeros([len(e) - 1 for e in oe])
+    s_sum = s_top = s_in = 0.0
+    n_all = n_top = 0
+    ts, tr = [], []
+    for _a, _b, t, x, v in traj.blocks(max_bytes):
+        s = speeds_mm_s(v)
+        top = top_region(x, top_thickness)
+        s_sum += float(s.sum())
+        n_all += s.size
+        s_top += float(s[top].sum())
+        s_in += float(s[~top].sum())
+        n_top += int(top.sum())
+        cnt_all += np.histogram(s.ravel(), edges)[0]
+        cnt_top += np.histogram(s[top], edges)[0]
+        rho, z, vr, _vt, vz = (a.ravel() for a in cylindrical(x, v))
+        rc += np.histogram2d(rho, z, [re, ze])[0]
+        rsr += np.histogram2d(rho, z, [re, ze], weights=vr)[0]
+        rsz += np.histogram2d(rho, z, [re, ze], weights=vz)[0]
+        occ += np.histogramdd(x.reshape(-1, 3), oe)[0]
+        ts.append(t)
+        tr.append(x[:, tracers, :])
+    t = np.concatenate(ts)
+    tracer_x = np.concatenate(tr) if tr else np.zeros((0, len(tracers), 3))
+    freqs = [dominant_frequency(t, tracer_x[:, k, 2]) for k in range(len(tracers))]
+    fin = [q for q in freqs if np.isfinite(q)]
+    f_med = float(np.median(fin)) if fin else float("nan")
+    f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
+    n_in = n_all - n_top
+    summ = dict(mean_speed_mm_s=s_sum / n_all if n_all else float("nan"),
+                mean_speed_top_mm_s=s_top / n_top if n_top else None,
+                mean_speed_interior_mm_s=s_in / n_in if n_in else None,
+                top_region_thickness_m=top_thickness, tracer_z_frequency_Hz=[float(q) for q in freqs],
+                tracer_z_frequency_median_Hz=f_med, tracer_z_period_s=(1.0 / f_med if f_med > 0 else None),
+                blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None),
+                samples=int(n_all), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        radial = dict(rho_edges=re, z_edges=ze, v_rho=np.where(rc > 0, rsr / rc, np.nan),
+                      v_z=np.where(rc > 0, rsz / rc, np.nan), count=rc)
+    return dict(summary=summ, hist=(edges, 100.0 * cnt_all / max(n_all, 1)),
+                hist_top=(edges, 100.0 * cnt_top / max(n_top, 1)), any_top=n_top > 0, radial=radial,
+                occupancy=dict(edges=oe, fraction=occ / max(n_all, 1)), t=t, tracer_x=tracer_x)

@@ -1,10 +1,19 @@
 """Run folder writer: the output contract.
 
-Contract: `RunWriter(out_dir)` creates the folder and writes, incrementally so an interrupted run
-keeps what it wrote:
-  metrics.csv   one row per metric sample, flushed at once; columns fixed by the first row,
-  summary.json  rewritten atomically at start (status 'running'), on failure ('failed', with
-                the error) and at the end ('completed'),
+Contract: `prepare_out_dir(out, overwrite, resume)` checks the run folder before any work (an
+existing file or a path below a file, a folder holding a previous run (RUN_MARKERS) without
+--overwrite/--resume, a folder that cannot be written: SSFInputError naming --out) and creates
+it; it returns the folders it created, so a run refused before it starts can remove them again
+(`remove_created`). `clean_run_dir(out)` (--overwrite, once the new run is ready to start)
+empties a folder that holds a previous run; a folder holding no run is never cleaned, and the
+files in it (a caller's log) stay.
+`RunWriter(out_dir, rows=None)` writes, incrementally so an interrupted run keeps what it wrote:
+  metrics.csv   one row per metric sample, flushed at once; columns fixed by the first row
+                (`rows`: the rows of a resumed run, written again first),
+  summary.json  rewritten atomically (temp file, fsync, os.replace: valid JSON at every moment,
+                also if the process is killed) at start (status 'running'), at checkpoints, on
+                failure or interruption ('failed' / 'interrupted', with the error) and at the
+                end ('completed'),
   plots/*.png   written by the driver at the end (and on failure, from what was recorded).
 """
 from __future__ import annotations
@@ -13,10 +22,18 @@ import csv
 import json
 import math
 import os
+import shutil
 from datetime import datetime
 from pathlib import Path
 
 import numpy as np
+
+from ..errors import SSFInputError
+
+#: what marks a folder as holding a run (the only kind of folder --overwrite cleans)
+RUN_MARKERS = ("summary.json", "metrics.csv", "checkpoint.npz", "frames")
+OUT_ALLOWED = ("a new folder, or one holding no run; an existing run folder with --overwrite "
+               "(replaces the run) or --resume (continues it)")
 
 
 def default_out_dir(scene: str, root: str | Path = "outputs") -> Path:
@@ -45,8 +62,87 @@ def _clean(obj):
     return obj
 
 
+def _refuse(value, why, allowed=OUT_ALLOWED, name="--out"):
+    raise SSFInputError(f"{name} = {str(value)!r} {why}; allowed: {allowed}")
+
+
+def holds_run(out) -> bool:
+    out = Path(out)
+    return out.is_dir() and any((out / m).exists() for m in RUN_MARKERS)
+
+
+def prepare_out_dir(out, overwrite: bool = False, resume: bool = False) -> list[Path]:
+    """Check and create the run folder; see the module docstring."""
+    out = Path(out)
+    if overwrite and resume:
+        _refuse(out, "is given with both --overwrite and --resume", "one of them")
+    if out.exists() and not out.is_dir():
+        _refuse(out, "is an existing file")
+    anc = out
+    while not anc.exists() and anc != anc.parent:
+        anc = anc.parent
+    if anc.exists() and not anc.is_dir():
+        _refuse(out, f"lies below the file {str(anc)!r}")
+    name = "--resume" if resume else "--out"
+    if resume:
+        if not out.is_dir():
+            _refuse(out, "does not exist", "the folder of a run that wrote a checkpoint", name)
+    elif holds_run(out) and not overwrite:
+        found = [m for m in RUN_MARKERS if (out / m).exists()]
+        _refuse(out, f"holds a previous run ({', '.join(found)})")
+    created = []
+    missing = []
+    p = out
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        for d in reversed(missing):
+            d.mkdir()
+            created.append(d)
+        probe = out / f".write_test_{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        remove_created(created)
+        _refuse(out, f"cannot be written ({e.strerror or e})", "a folder this user can write", name)
+    return created
+
+
+def clean_run_dir(out) -> None:
+    """Empty a folder holding a previous run (--overwrite); any other folder is left alone."""
+    out = Path(out)
+    if not holds_run(out):
+        return
+    for item in out.iterdir():
+        if item.is_dir() and not item.is_symlink():
+            shutil.rmtree(item)
+        else:
+            item.unlink()
+
+
+def remove_created(created: list[Path]):
+    """Remove the folders `prepare_out_dir` created, deepest first, if they are still empty."""
+    for d in reversed(created):
+        try:
+            d.rmdir()
+        except OSError:
+            break
+
+
+def write_json_atomic(path: Path, data) -> None:
+    """JSON to `path` via a temp file, fsync and os.replace: readers see the old or the new file."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as fh:
+        fh.write(json.dumps(_clean(data), indent=2, sort_keys=False))
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
 class RunWriter:
-    def __init__(self, out_dir: str | Path):
+    def __init__(self, out_dir: str | Path, rows: list[dict] | None = None):
         self.dir = Path(out_dir)
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "plots").mkdir(exist_ok=True)
@@ -54,6 +150,8 @@ class RunWriter:
         self._writer = None
         self.columns = None
         self.rows: list[dict] = []
+        for r in rows or []:   # a resumed run: the rows written before the checkpoint, again
+            self.metric(r)
 
     def metric(self, row: dict):
         if self._writer is None:
@@ -77,10 +175,7 @@ class RunWriter:
         return np.array([num(r.get(name)) for r in self.rows], dtype=float)
 
     def summary(self, data: dict):
-        path = self.dir / "summary.json"
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(_clean(data), indent=2, sort_keys=False))
-        os.replace(tmp, path)
+        write_json_atomic(self.dir / "summary.json", data)
 
     def close(self):
         if self._csv:

@@ -1,8 +1,9 @@
 """Plots and numbers of the PEPT-style analysis (analysis/pept.py) from a stored trajectory.
 
 Contract: `pept_report(traj, out_dir, omega=None, tracers=None, top_thickness_m=None)` reads a
-Trajectory with velocities (trajectory.npz of a helix_mixer run; omega, tracers and the top
-region come from its meta unless given), writes into out_dir/plots:
+Trajectory with velocities (trajectory.h5 of a helix_mixer run, or trajectory.npz of an older
+one; omega, tracers and the top region come from its meta unless given) block by block
+(analysis.pept.analyse_blocks: never the whole file in memory), writes into out_dir/plots:
   pept_speed_histogram.png   speed histograms 0-50 mm/s (whole bed, top region; Fig. 4.7),
   pept_radial_velocity.png   (v_rho, v_z) vectors on 7 x 7 mm cells, mirrored about the axis
                              (Fig. 4.8), coloured by speed,
@@ -10,7 +11,7 @@ region come from its meta unless given), writes into out_dir/plots:
   pept_tracer_traces.png     x, y, z of the tracers against time (Fig. 4.5),
   pept_tracer_paths.png      the tracers' paths in side and top view (Fig. 4.6),
 and returns the numbers of `analysis.pept.summary` plus the histogram (pept.json beside it).
-`python -m ssf_taichi pept RUN_DIR` reruns it on RUN_DIR/trajectory.npz without the DEM.
+`python -m ssf_taichi pept RUN_DIR` reruns it on RUN_DIR/trajectory.h5 (or .npz) without the DEM.
 """
 from __future__ import annotations
 
@@ -51,14 +52,14 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     omega = meta.get("omega_rad_s", 0.0) if omega is None else omega
     tracers = list(meta.get("tracers", [0]) if tracers is None else tracers)
     top = meta.get("top_thickness_m", 0.02) if top_thickness_m is None else top_thickness_m
-    t, x, v = np.asarray(traj.times_s, float), np.asarray(traj.x, float), np.asarray(traj.v, float)
     out = Path(out_dir)
     pdir = out / "plots"
     pdir.mkdir(parents=True, exist_ok=True)
-    top_mask = pept.top_region(x, top)
-    res = pept.summary(t, x, v, omega, tracers, top, top_mask)
-    edges, pct = pept.speed_histogram(v)
-    _e, pct_top = pept.speed_histogram(v[top_mask]) if top_mask.any() else (edges, np.zeros(len(edges) - 1))
+    an = pept.analyse_blocks(traj, omega, tracers, top)
+    res = an["summary"]
+    t, xt = an["t"], an["tracer_x"]              # (F,), (F, K, 3): the tracers only
+    edges, pct = an["hist"]
+    _e, pct_top = an["hist_top"] if an["any_top"] else (edges, np.zeros(len(edges) - 1))
     res["speed_histogram_pct"] = pct.tolist()
     res["speed_histogram_top_pct"] = pct_top.tolist()
     res["speed_bin_edges_mm_s"] = edges.tolist()
@@ -66,13 +67,13 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     c = 0.5 * (edges[1:] + edges[:-1])
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     ax.plot(c, pct, "-", label=f"whole bed (mean {res['mean_speed_mm_s']:.3g} mm/s)")
-    if top_mask.any():
+    if an["any_top"]:
         ax.plot(c, pct_top, "--", label=f"top {top * 1e3:.0f} mm (mean {res['mean_speed_top_mm_s']:.3g} mm/s)")
     ax.grid(alpha=0.3)
     _save(fig, ax, pdir / "pept_speed_histogram.png", "speed (mm/s)", "samples per 1 mm/s bin (%)",
           "speed histogram (cf. thesis Fig. 4.7)", legend=True)
     plt.close(fig)
-    m = pept.radial_velocity_map(x, v)
+    m = an["radial"]
     rc = 0.5 * (m["rho_edges"][1:] + m["rho_edges"][:-1])
     zc = 0.5 * (m["z_edges"][1:] + m["z_edges"][:-1])
     R, Z = np.meshgrid(rc, zc, indexing="ij")
@@ -86,8 +87,7 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     _save(fig, ax, pdir / "pept_radial_velocity.png", "radius, mirrored (mm)", "z (mm)",
           "radial velocity map, 7 x 7 mm cells (cf. thesis Fig. 4.8)", equal=True)
     plt.close(fig)
-    lo, hi = x.reshape(-1, 3).min(0), x.reshape(-1, 3).max(0)
-    occ = pept.occupancy(x, pept.CELL_M, lo, hi)
+    occ = an["occupancy"]
     side = occ["fraction"].sum(axis=1)
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     e = occ["edges"]
@@ -97,9 +97,9 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
           "occupancy, side view (7 mm cells summed over y)", equal=True)
     plt.close(fig)
     fig, axs = plt.subplots(3, 1, figsize=(6, 6), sharex=True)
-    for k in tracers:
+    for i, k in enumerate(tracers):
         for a, comp, lab in zip(axs, range(3), "xyz"):
-            a.plot(t, x[:, k, comp] * 1e3, lw=0.8, label=f"grain {k}")
+            a.plot(t, xt[:, i, comp] * 1e3, lw=0.8, label=f"grain {k}")
             a.set_ylabel(f"{lab} (mm)")
     axs[0].legend(fontsize=7)
     axs[-1].set_xlabel("time (s)")
@@ -109,9 +109,9 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     fig.savefig(pdir / "pept_tracer_traces.png", dpi=110)
     plt.close(fig)
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 4.5))
-    for k in tracers:
-        a1.plot(x[:, k, 0] * 1e3, x[:, k, 2] * 1e3, lw=0.7)
-        a2.plot(x[:, k, 0] * 1e3, x[:, k, 1] * 1e3, lw=0.7)
+    for i, _k in enumerate(tracers):
+        a1.plot(xt[:, i, 0] * 1e3, xt[:, i, 2] * 1e3, lw=0.7)
+        a2.plot(xt[:, i, 0] * 1e3, xt[:, i, 1] * 1e3, lw=0.7)
     for a, yl, title in ((a1, "z (mm)", "side view"), (a2, "y (mm)", "top view")):
         a.set_xlabel("x (mm)")
         a.set_ylabel(yl)

@@ -44,6 +44,13 @@ Colour helpers: ``tag_colors`` (two-colour palette, methylene blue / bengal rose
 ``scalar_colors`` (matplotlib colormap lookup).  Overlays: ``annotate`` (text
 label, PIL default font) and ``add_colorbar_strip``.
 
+Readable frames (the run's frames/*.png): ``decorate(img, view, title, status, legend, colorbar,
+view_text)`` adds a header strip (title and, in 3D, ``view_label`` saying which view; time,
+rotations and the main metric), a scale bar inside the picture (bottom left) and a footer with
+colour swatches (``legend``) or a colour bar in physical units (``colorbar``); ``pad_view``
+widens a View so that wall outlines on the box edges are drawn completely.  Layout constants:
+``HEADER_PX`` above the picture, ``COLORBAR_PX`` / ``LEGEND_PX`` below it.
+
 Speed: splatting is vectorised over particles for every pixel offset inside a
 disc, and the depth test is one ``np.minimum.at`` on an int64 key
 ``(quantised depth << 24) | particle id``.  No matplotlib in the per-frame path
@@ -484,3 +491,161 @@ def add_colorbar_strip(img: np.ndarray, vmin: float, vmax: float, cmap: str = "i
     if label:
         draw.text(((W - draw.textlength(label)) / 2, y), label, fill=(0, 0, 0))
     return np.concatenate([img, np.asarray(im)], axis=0)
+
+
+# ---------------------------------------------------------------- frames a person can read
+#
+# `decorate(img, view, title, status, legend=..., colorbar=..., view_text=...)` frames a
+# rendered snapshot (the picture itself is not drawn over):
+#   header (HEADER_PX rows above the picture): the title (and the 3D view's label) on the first
+#       line; time, rotations and the main metric on the second;
+#   footer below the picture: a colour bar strip (COLORBAR_PX rows; `colorbar` = (vmin, vmax,
+#       cmap, label with its unit); the gradient fills rows COLORBAR_ROWS and columns
+#       colorbar_columns(W) = [x0, x1), column x0 + k showing scalar_colors(vmin + k (vmax -
+#       vmin) / (x1 - x0 - 1))), then a strip (LEGEND_PX rows) with the scale bar (a 1, 2 or
+#       5 x 10^k m length of at most a quarter of the picture's width, black, rows SCALE_BAR_ROWS
+#       from column SCALE_BAR_X0, labelled in mm/cm/m) and the colour swatches of `legend`
+#       ([(label, rgb 0..1), ...]).
+# `pad_view(view, px)` widens a View by px pixels on each side in x and z, so that walls on the
+# box edges are drawn completely; `view_label(view, project)` says which 3D view a frame shows.
+
+HEADER_PX = 34          # header strip above the picture
+COLORBAR_PX = 36        # footer strip of a colour bar
+LEGEND_PX = 22          # footer strip of colour swatches
+SCALE_BAR_PX = 4        # thickness of the scale bar
+
+
+def _font(size: int = 12):
+    from PIL import ImageFont
+    try:
+        return ImageFont.load_default(size=size)
+    except TypeError:   # Pillow < 10.1: fixed bitmap font
+        return ImageFont.load_default()
+
+
+def pad_view(view: View, px: int = 8) -> View:
+    """The same view with `px` pixels more on every side of the x-z picture (same scale)."""
+    m = px / view.px_per_m
+    lo, hi = list(view.lo), list(view.hi)
+    lo[0] -= m
+    hi[0] += m
+    lo[-1] -= m
+    hi[-1] += m
+    from dataclasses import replace
+    return replace(view, lo=tuple(lo), hi=tuple(hi), width_px=view.width_px + 2 * px)
+
+
+def view_label(view: View, project=None) -> str:
+    """'' in 2D; else which view a 3D frame shows (the renderer looks along its second axis,
+    after `project`)."""
+    if view.dim != 3:
+        return ""
+    if view.mode == "section":
+        return f"cross-section at y = {view.y_section:.3g} m"
+    if view.mode == "slab":
+        return f"slice at y = {view.y_section:.3g} m"
+    k, sign = 1, 1.0
+    if project is not None:
+        try:
+            p = np.asarray(project(np.eye(3)), float)      # row a: image of the unit vector along axis a
+            k = int(np.argmax(np.abs(p[:, 1])))
+            sign = float(np.sign(p[k, 1])) or 1.0
+        except Exception:  # noqa: BLE001 - a label is not worth failing a frame for
+            return "projected view"
+    if k == 2 and sign < 0:
+        return "top view (down z)"
+    return f"view along {'+' if sign > 0 else '-'}{'xyz'[k]}"
+
+
+def scale_bar_length(view: View, max_fraction: float = 0.25) -> float:
+    """The longest 1, 2 or 5 x 10^k m not above max_fraction of the picture width, m."""
+    width = view.hi[0] - view.lo[0]
+    target = max_fraction * width
+    k = np.floor(np.log10(target))
+    for f in (5.0, 2.0, 1.0):
+        if f * 10 ** k <= target:
+            return float(f * 10 ** k)
+    return float(10 ** k)
+
+
+def _length_text(L: float) -> str:
+    if L >= 1.0:
+        return f"{L:g} m"
+    if L >= 0.01:
+        return f"{L * 100:g} cm"
+    return f"{L * 1000:g} mm"
+
+
+def scale_bar_px(view: View) -> tuple:
+    """(length m, length px, label) of the scale bar of `view`."""
+    L = scale_bar_length(view)
+    return L, max(1, int(round(L * view.px_per_m))), _length_text(L)
+
+
+COLORBAR_ROWS = slice(4, 18)          # rows of the gradient inside the colour bar strip
+SCALE_BAR_ROWS = slice(14, 14 + SCALE_BAR_PX)   # rows of the scale bar inside the legend strip
+SCALE_BAR_X0 = 8                      # first column of the scale bar
+
+
+def colorbar_columns(W: int) -> tuple:
+    """First and one-past-last column of the colour bar gradient in a frame of width W."""
+    return W // 8, W - W // 8
+
+
+def _footer(W: int, legend, colorbar, scale) -> np.ndarray | None:
+    from PIL import Image, ImageDraw
+    parts = []
+    font = _font(11)
+    if colorbar is not None:
+        vmin, vmax, cmap, label = colorbar
+        strip = np.full((COLORBAR_PX, W, 3), 255, np.uint8)
+        x0, x1 = colorbar_columns(W)
+        bar = _to_u8(scalar_colors(np.linspace(vmin, vmax, max(x1 - x0, 1)), vmin, vmax, cmap))
+        strip[COLORBAR_ROWS, x0:x1] = bar[None, :, :]
+        im = Image.fromarray(strip)
+        d = ImageDraw.Draw(im)
+        d.rectangle((x0 - 1, COLORBAR_ROWS.start - 1, x1, COLORBAR_ROWS.stop), outline=(0, 0, 0))
+        y = COLORBAR_ROWS.stop + 3
+        lo, hi = f"{vmin:.3g}", f"{vmax:.3g}"
+        d.text((x0, y), lo, fill=(0, 0, 0), font=font)
+        d.text((x1 - d.textlength(hi, font=font), y), hi, fill=(0, 0, 0), font=font)
+        d.text(((W - d.textlength(label, font=font)) / 2, y), label, fill=(0, 0, 0), font=font)
+        parts.append(np.asarray(im))
+    if legend or scale is not None:
+        im = Image.new("RGB", (W, LEGEND_PX), (255, 255, 255))
+        d = ImageDraw.Draw(im)
+        x = SCALE_BAR_X0
+        if scale is not None:
+            n, text = scale
+            d.rectangle((x, SCALE_BAR_ROWS.start, x + n - 1, SCALE_BAR_ROWS.stop - 1), fill=(0, 0, 0))
+            d.text((x, 0), text, fill=(0, 0, 0), font=font)
+            x += max(n, int(d.textlength(text, font=font))) + 20
+        for label, rgb in legend or []:
+            c = tuple(int(v) for v in _to_u8(rgb))
+            d.rectangle((x, 5, x + 11, 16), fill=c, outline=(0, 0, 0))
+            d.text((x + 16, 5), str(label), fill=(0, 0, 0), font=font)
+            x += 16 + int(d.textlength(str(label), font=font)) + 14
+            if x > W - 40:
+                break
+        parts.append(np.asarray(im))
+    return np.concatenate(parts, axis=0) if parts else None
+
+
+def decorate(img: np.ndarray, view: View, title: str = "", status: str = "", legend=None, colorbar=None,
+             view_text: str = "", scale_bar: bool = True) -> np.ndarray:
+    """A readable frame around a rendered snapshot; see the block comment above."""
+    from PIL import Image, ImageDraw
+    img = np.asarray(img, dtype=np.uint8)
+    H, W = img.shape[:2]
+    head = Image.new("RGB", (W, HEADER_PX), (255, 255, 255))
+    d = ImageDraw.Draw(head)
+    line1 = title + (f"  |  {view_text}" if view_text else "")
+    if view_text and d.textlength(line1, font=_font(12)) > W - 12:   # too long: the view goes first
+        line1 = f"{view_text}  |  {title}"
+    d.text((6, 3), line1, fill=(0, 0, 0), font=_font(12))
+    d.text((6, 18), status, fill=(0, 0, 0), font=_font(12))
+    parts = [np.asarray(head), img]
+    foot = _footer(W, legend, colorbar, scale_bar_px(view)[1:] if scale_bar else None)
+    if foot is not None:
+        parts.append(foot)
+    return np.concatenate(parts, axis=0)

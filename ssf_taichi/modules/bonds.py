@@ -219,6 +219,8 @@ class BondForce(ForceTerm):
 class BondModule(PhysicsModule):
     """Hyphal bonds (see the module docstring)."""
     name = "bonds"
+    #: legend labels of the aggregate classes (particle value aggregate_class, colours CLASS_RGB)
+    class_names = ("single", "small (2-20)", "large (> 20)")
 
     def __init__(self, params: BondParams | None = None):
         self.p = params or BondParams()

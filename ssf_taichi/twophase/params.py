@@ -198,7 +198,7 @@ class GasParams:
     rh_in: float = 1.0
     inlet_xz_m: tuple | None = None
     inlet_cells: int = 1
-    solver: str = "amg"
+    solver: str = "direct"
     solver_tol: float = 1e-10
     drum_length_m: float = 0.4
 

@@ -1,0 +1,224 @@
+"""Checkpoints: the complete state of a running Simulation and of the run driver, in one file.
+
+Contract:
+  `snapshot(sim)` -> (fields, host): every Taichi field reachable from the Simulation and its
+      physics modules (state incl. module fields and bonds, cell grid, neighbour lists, force-term
+      buffers, contact sets) as numpy arrays, and every plain host attribute of those objects
+      (step count, time origin, dt, schedule triggers' next firing times, module counters and
+      histories, stored trajectory frames; numpy Generators as their bit-generator state), keyed
+      by attribute path ("s.x", "schedule.entries[2][0].next_t", "modules[0].count"). Frozen
+      dataclasses (the Model, Material, parameter sets) are not part of the state.
+  `restore(sim, fields, host)` writes them into a Simulation built from the same scene and
+      parameters (shapes are checked; a mismatch is an SSFInputError naming the field). The
+      restored run continues exactly as the saved one would have (same fields, same neighbour
+      list, same step count: bit for bit on the deterministic kernels).
+  `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
+      rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
+      .npz via a temp file, fsync and os.replace: the file on disk is always a complete
+      checkpoint. `load(path)` -> dict(fields, host, run_state, meta); the host parts are
+      unpickled with a restricted unpickler (numpy arrays and builtin containers only).
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import io
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SSFInputError
+
+FILE_NAME = "checkpoint.npz"
+FORMAT = 1
+_OURS = ("ssf_taichi", "scenes", "ssf_scene_")
+
+
+def _is_field(v) -> bool:
+    try:
+        from taichi.lang.field import Field
+    except ImportError:  # pragma: no cover
+        return False
+    return isinstance(v, Field)
+
+
+def _is_plain(v, depth=0) -> bool:
+    if depth > 6:
+        return False
+    if v is None or isinstance(v, (bool, int, float, complex, str, bytes, np.generic)):
+        return True
+    if isinstance(v, np.ndarray):
+        return v.dtype != object
+    if isinstance(v, (list, tuple, set, frozenset)):
+        return all(_is_plain(x, depth + 1) for x in v)
+    if isinstance(v, dict):
+        return all(_is_plain(k, depth + 1) and _is_plain(x, depth + 1) for k, x in v.items())
+    return False
+
+
+def _is_ours(v) -> bool:
+    mod = type(v).__module__ or ""
+    if not mod.startswith(_OURS) or not hasattr(v, "__dict__"):
+        return False
+    if dataclasses.is_dataclass(v) and getattr(v, "__dataclass_params__").frozen:
+        return False
+    return True
+
+
+def _walk(sim):
+    """(kind, path, owner, name, value) for every field, plain attribute and Generator reachable
+    from the simulation and its modules, in a deterministic order; each object once."""
+    seen = set()
+    out = []
+
+    def visit(obj, path):
+        if id(obj) in seen:
+            return
+        seen.add(id(obj))
+        out.append(("object", path, None, None, obj))
+        for name, val in list(vars(obj).items()):
+            if name == "model":
+                continue
+            item(obj, name, val, f"{path}.{name}" if path else name)
+
+    def item(owner, name, val, p):
+        if _is_field(val):
+            if id(val) not in seen:
+                seen.add(id(val))
+                out.append(("field", p, owner, name, val))
+        elif isinstance(val, np.random.Generator):
+            out.append(("rng", p, owner, name, val))
+        elif owner is not None and _is_plain(val):
+            out.append(("plain", p, owner, name, val))
+        elif _is_ours(val):
+            visit(val, p)
+        elif isinstance(val, (list, tuple)):
+            for k, x in enumerate(val):
+                if not _is_plain(x):
+                    item(None, None, x, f"{p}[{k}]")
+        elif isinstance(val, dict):
+            for k, x in val.items():
+                if not _is_plain(x):
+                    item(None, None, x, f"{p}[{k!r}]")
+
+    visit(sim, "")
+    for k, m in enumerate(sim.model.modules):
+        item(None, None, m, f"modules[{k}]")
+    return out
+
+
+def snapshot(sim) -> tuple[dict, dict]:
+    import taichi as ti
+    ti.sync()
+    fields, host = {}, {}
+    for kind, path, _owner, _name, val in _walk(sim):
+        if kind == "field":
+            fields[path] = val.to_numpy()
+        elif kind == "rng":
+            host[path] = ("rng", copy.deepcopy(val.bit_generator.state))
+        elif kind == "plain":
+            host[path] = ("plain", copy.deepcopy(val))
+    return fields, host
+
+
+def _expected_shape(fld) -> tuple:
+    from taichi.lang.matrix import MatrixField
+    if isinstance(fld, MatrixField):
+        return tuple(fld.shape) + ((fld.n,) if fld.m == 1 else (fld.n, fld.m))
+    return tuple(fld.shape)
+
+
+def restore(sim, fields: dict, host: dict) -> None:
+    walked = _walk(sim)
+    items = {path: (kind, owner, name, val) for kind, path, owner, name, val in walked}
+    for path, arr in fields.items():
+        if path not in items or items[path][0] != "field":
+            raise SSFInputError(f"checkpoint field {path} does not exist in this run's simulation; "
+                                "allowed: a checkpoint of the same scene, parameters and code version")
+        want = _expected_shape(items[path][3])
+        if tuple(arr.shape) != want:
+            raise SSFInputError(f"checkpoint field {path} has shape {arr.shape}, this run's {want}; "
+                                "allowed: a checkpoint of the same scene and parameters")
+    for path, arr in fields.items():
+        items[path][3].from_numpy(arr)
+    for path, (kind, value) in host.items():
+        if path in items and items[path][0] == kind:
+            _kind, owner, name, val = items[path]
+            if kind == "rng":
+                val.bit_generator.state = copy.deepcopy(value)
+            else:
+                setattr(owner, name, copy.deepcopy(value))
+        elif kind == "plain":
+            # an attribute set after construction (a cache, a lazily recorded value)
+            parent, _, name = path.rpartition(".")
+            if name.isidentifier() and parent in items and items[parent][0] == "object":
+                setattr(items[parent][3], name, copy.deepcopy(value))
+            elif name.isidentifier() and not parent and "." not in path:
+                setattr(sim, name, copy.deepcopy(value))
+
+
+class _SafeUnpickler(pickle.Unpickler):
+    """Numpy arrays, numpy scalars and builtin containers only: a checkpoint cannot run code."""
+    _ALLOWED = {("builtins", n) for n in ("set", "frozenset", "complex", "slice", "bytearray", "range")}
+
+    def find_class(self, module, name):
+        if (module, name) in self._ALLOWED:
+            return super().find_class(module, name)
+        if module.split(".")[0] == "numpy" and name in ("_reconstruct", "ndarray", "dtype", "scalar",
+                                                        "_frombuffer", "Generator"):
+            return super().find_class(module, name)
+        if module.startswith("numpy") and name.endswith("DType"):
+            return super().find_class(module, name)
+        raise pickle.UnpicklingError(f"checkpoint holds a {module}.{name}, which is not allowed")
+
+
+def _pack(obj) -> np.ndarray:
+    return np.frombuffer(pickle.dumps(obj, protocol=4), dtype=np.uint8)
+
+
+def _unpack(arr: np.ndarray):
+    return _SafeUnpickler(io.BytesIO(arr.tobytes())).load()
+
+
+def save(path, sim, run_state: dict, meta: dict) -> Path:
+    path = Path(path)
+    fields, host = snapshot(sim)
+    arrays = {f"f{k}": v for k, v in enumerate(fields.values())}
+    arrays["field_paths"] = np.asarray(json.dumps(list(fields)))
+    arrays["host"] = _pack(host)
+    arrays["run_state"] = _pack(run_state)
+    arrays["meta"] = np.asarray(json.dumps(dict(meta, format=FORMAT), default=str))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    return path
+
+
+def load(path) -> dict:
+    path = Path(path)
+    allowed = "a checkpoint.npz written by a run with --checkpoint-every"
+    if not path.is_file():
+        raise SSFInputError(f"--resume: {str(path)!r} does not exist; allowed: {allowed} (a run "
+                            "killed before its first checkpoint cannot be resumed: rerun it with --overwrite)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            paths = json.loads(str(z["field_paths"]))
+            fields = {p: z[f"f{k}"] for k, p in enumerate(paths)}
+            host = _unpack(z["host"])
+            run_state = _unpack(z["run_state"])
+    except SSFInputError:
+        raise
+    except Exception as e:  # truncated, foreign or tampered file
+        raise SSFInputError(f"--resume: {str(path)!r} is not a readable checkpoint "
+                            f"({type(e).__name__}: {e}); allowed: {allowed}") from None
+    if meta.get("format") != FORMAT:
+        raise SSFInputError(f"--resume: checkpoint format {meta.get('format')} is not supported; "
+                            f"allowed: format {FORMAT}")
+    return dict(fields=fields, host=host, run_state=run_state, meta=meta)

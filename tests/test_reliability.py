@@ -1,0 +1,429 @@
+"""Runs that survive bad input, signals and crashes.
+
+- A table of bad inputs through the command line (in-process `cli.main`, fast; most are refused
+  before Taichi is initialised) and through the Python API (`run_scene`): every refusal exits 2
+  (raises SSFInputError) with one line naming the input and what is allowed, never a traceback;
+  a few go through `python -m ssf_taichi` to check stderr as a user sees it.
+- Input files: malformed particle files (ragged rows, another delimiter, NaN radius, tags that
+  are not the colours 0/1, no header, partial velocities, garbage .npz) and trajectories.
+- Output folders: an existing file, a path below a file, a folder holding a previous run
+  (unless --overwrite, which replaces it only once the new run is ready to start, or --resume)
+  are refused before anything is built; a folder holding no run is used and its files kept.
+- Memory: a bed or a grid that would not fit (SSF_MEMORY_AVAILABLE stands for the machine) is
+  refused naming n_particles or the container size, before any lattice or field is made.
+- Signals and resume, with real child processes of a small drum2d run (60 grains, baffles, 30
+  rpm, a checkpoint at every metrics sample): SIGKILL at a random moment (2-40 % of the run),
+  summary.json valid JSON throughout; resume, SIGTERM at a random moment later (exit 143,
+  status interrupted, movie and plots from what exists); resume again to the end. metrics.csv
+  and the final state (positions, velocities) equal those of an uninterrupted run bit for bit:
+  the serial CPU kernel repeats exactly with the same seed, and a checkpoint holds every field
+  (neighbour list included) and the step count, so the resumed run takes the same steps.
+"""
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ssf_taichi.cli import main
+from ssf_taichi.errors import SSFInputError
+
+pytestmark = pytest.mark.usefixtures("ti_cpu")
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def isolated(ssf_cache, tmp_path, monkeypatch):
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+def _cli(capsys, argv):
+    try:
+        code = main(list(argv))
+    except SystemExit as e:   # argparse usage errors
+        code = e.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def _write(path: Path, text: str) -> str:
+    path.write_text(text)
+    return str(path)
+
+
+# ------------------------------------------------------------------ command line, in-process
+
+BAD_CLI = [
+    (["--set", "fill=nan"], "fill = nan is not a finite number"),
+    (["--set", "fill=inf"], "fill = inf"),
+    (["--set", "fill=-inf"], "fill = -inf"),
+    (["--set", "rpm=fast"], "rpm = 'fast' is not valid"),
+    (["--set", "n_particles=12.5"], "n_particles = 12.5 is not valid"),
+    (["--set", "n_particles=nan"], "n_particles = nan is not a finite number"),
+    (["--set", "n_particles=-5"], "n_particles = -5 - is out of range"),
+    (["--set", "rotation=maybe"], "rotation = 'maybe' is not valid; allowed: true or false"),
+    (["--set", "baffles=3"], "baffles = '3' is not allowed; allowed: one of none, small, large"),
+    (["--rotations", "nan"], "rotations = nan is not a finite number"),
+    (["--rotations", "-1"], "rotations = -1 is out of range"),
+    (["--rotations", "1e300"], "rotations = 1e+300 is out of range"),
+    (["--duration", "inf"], "duration = inf is not a finite number"),
+    (["--duration", "-0.1"], "duration = -0.1 is out of range"),
+    (["--dt", "nan"], "dt = nan is not a finite number"),
+    (["--dt", "0"], "dt = 0 is out of range; allowed: a number in (0, inf) s"),
+    (["--dt=-1e-5"], "dt = -1e-05 is out of range"),
+    (["--dt", "inf"], "dt = inf is not a finite number"),
+    (["--checkpoint-every", "-5"], "checkpoint_every = -5 is out of range"),
+    (["--checkpoint-every", "nan"], "checkpoint_every = nan"),
+    (["--set", "init_file=missing.csv"], "init_file = 'missing.csv' does not exist"),
+    (["--set", "init_file=grains.dat"], "has an unsupported type"),
+]
+
+
+@pytest.mark.parametrize("extra, needle", BAD_CLI, ids=[" ".join(c[0]) for c in BAD_CLI])
+def test_bad_cli_input_exits_2_with_one_line(capsys, isolated, extra, needle):
+    (isolated / "grains.dat").write_text("x,y,radius\n")
+    code, out, err = _cli(capsys, ["scene", "drum2d", *extra, "--out", str(isolated / "o")])
+    assert code == 2, (code, err)
+    assert needle in err, err
+    assert "allowed" in err and "Traceback" not in err
+    assert err.strip().count("\n") == 0, err                  # one line
+    assert not (isolated / "o").exists()                       # refused before the folder
+
+
+@pytest.mark.parametrize("extra, needle", [
+    (["--frames", "-1"], "--frames"),
+    (["--seed", "abc"], "--seed"),
+    (["--seed", "-1"], "--seed"),
+    (["--movie", "avi"], "--movie"),
+    (["--arch", "tpu"], "--arch"),
+    (["--overwrite", "--resume", "x"], "not allowed with argument"),
+])
+def test_bad_option_values_are_usage_errors(capsys, isolated, extra, needle):
+    code, out, err = _cli(capsys, ["scene", "drum2d", *extra, "--out", str(isolated / "o")])
+    assert code == 2 and needle in err and "Traceback" not in err, err
+    assert not (isolated / "o").exists()
+
+
+def test_cuda_without_a_gpu_is_refused_before_work(capsys, isolated):
+    from ssf_taichi import runtime
+    if runtime._has_nvidia():
+        pytest.skip("this machine has an NVIDIA device")
+    code, out, err = _cli(capsys, ["scene", "drum2d", "--arch", "cuda", "--out", str(isolated / "o")])
+    assert code == 2 and "arch = 'cuda' is not available" in err, err
+    assert not (isolated / "o").exists()
+
+
+PARTICLE_FILES = [
+    ("ragged.csv", "x,y,z,radius\n0,0,0.01,0.002\n0.01,0,0.01\n", "line 3 has 3 values"),
+    ("semicolon.csv", "x;y;z;radius\n0;0;0.01;0.002\n", "is not comma-separated"),
+    ("tabs.csv", "x\ty\tz\tradius\n0\t0\t0.01\t0.002\n", "is not comma-separated"),
+    ("nan_radius.csv", "x,y,z,radius\n0,0,0.01,nan\n", "radius of grain 0 is nan"),
+    ("neg_radius.csv", "x,y,z,radius\n0,0,0.01,-0.002\n", "radius of grain 0 is -0.002"),
+    ("inf_x.csv", "x,y,z,radius\ninf,0,0.01,0.002\n", "x of grain 0 is inf"),
+    ("text.csv", "x,y,z,radius\n0,0,zero,0.002\n", "column z: 'zero' is not a number"),
+    ("tag_half.csv", "x,y,z,radius,tag\n0,0,0.01,0.002,0.5\n", "tag of grain 0 is 0.5"),
+    ("tag_two.csv", "x,y,z,radius,tag\n0,0,0.01,0.002,2\n", "tag of grain 0 is 2"),
+    ("no_header.csv", "0,0,0.01,0.002\n", "holds numbers, not column names"),
+    ("empty.csv", "", "is empty"),
+    ("header_only.csv", "x,y,z,radius\n", "holds no grains"),
+    ("dup.csv", "x,x,z,radius\n0,0,0.01,0.002\n", "repeated column names"),
+    ("partial_v.csv", "x,y,z,radius,vx\n0,0,0.01,0.002,1\n", "velocity columns vx only"),
+    ("no_radius.csv", "x,y,z\n0,0,0.01\n", "missing column(s) radius"),
+    ("garbage.npz", "this is not a zip archive", "is not a readable .npz archive"),
+]
+
+
+@pytest.mark.parametrize("name, text, needle", PARTICLE_FILES, ids=[p[0] for p in PARTICLE_FILES])
+def test_malformed_particle_file_is_refused(capsys, isolated, name, text, needle):
+    f = _write(isolated / name, text)
+    code, out, err = _cli(capsys, ["scene", "box", "--set", f"init_file={f}", "--out", str(isolated / "o")])
+    assert code == 2, err
+    assert needle in err and "init_file" in err and "allowed" in err, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    assert not (isolated / "o").exists()
+
+
+def test_malformed_npz_particle_file_and_trajectories(capsys, isolated):
+    f = isolated / "two_d.npz"
+    np.savez(f, x=np.zeros((3, 2)), y=np.zeros(3), radius=np.ones(3))
+    code, _, err = _cli(capsys, ["scene", "box", "--set", f"init_file={f}", "--out", str(isolated / "o")])
+    assert code == 2 and "array x has shape (3, 2)" in err, err
+    bad = _write(isolated / "traj.npz", "not an archive")
+    code, _, err = _cli(capsys, ["scene", "heat_drum2d", "--set", f"trajectory={bad}", "--out", str(isolated / "o")])
+    assert code == 2 and "trajectory" in err and "is not a readable .npz archive" in err, err
+    t = isolated / "traj_nan.npz"
+    np.savez(t, times_s=np.array([0.0, 1.0]), x=np.full((2, 3, 2), np.nan), radius=np.ones(3))
+    code, _, err = _cli(capsys, ["scene", "heat_drum2d", "--set", f"trajectory={t}", "--out", str(isolated / "o")])
+    assert code == 2 and "NaN or inf" in err, err
+    t = isolated / "traj_back.npz"
+    np.savez(t, times_s=np.array([1.0, 0.5]), x=np.zeros((2, 3, 2)), radius=np.ones(3))
+    code, _, err = _cli(capsys, ["pept", str(t)])
+    assert code == 2 and "does not increase strictly" in err, err
+    assert not (isolated / "o").exists()
+
+
+def test_output_folder_checks(capsys, isolated):
+    a_file = _write(isolated / "a_file", "x")
+    for out, needle in [(a_file, "is an existing file"), (str(isolated / "a_file" / "below"), "lies below the file")]:
+        code, _, err = _cli(capsys, ["scene", "drum2d", "--out", out])
+        assert code == 2 and needle in err and "Traceback" not in err, err
+    busy = isolated / "busy"           # a folder holding no run: used, its files are kept
+    busy.mkdir()
+    (busy / "notes.txt").write_text("mine")
+    code, _, err = _cli(capsys, ["scene", "box", "--set", "n_particles=0", "--out", str(busy)])
+    assert code == 2 and "built no grains" in err, err      # got past the folder check
+    assert (busy / "notes.txt").read_text() == "mine"
+    used = isolated / "used"           # a folder holding a run: refused, --overwrite replaces it
+    used.mkdir()
+    (used / "metrics.csv").write_text("time_s\n0.0\n")
+    code, _, err = _cli(capsys, ["scene", "drum2d", "--out", str(used)])
+    assert code == 2 and "holds a previous run (metrics.csv)" in err, err
+    assert "--overwrite" in err and "--resume" in err, err
+    code, _, err = _cli(capsys, ["scene", "box", "--set", "n_particles=0", "--out", str(used), "--overwrite"])
+    assert code == 2 and "built no grains" in err, err
+    assert (used / "metrics.csv").exists()     # a refused run does not clean the previous one
+    code, _, err = _cli(capsys, ["scene", "drum2d", "--resume", str(busy)])
+    assert code == 2 and "checkpoint.npz" in err and "does not exist" in err, err
+    code, _, err = _cli(capsys, ["scene", "drum2d", "--resume", str(isolated / "nowhere")])
+    assert code == 2 and "--resume" in err and "does not exist" in err, err
+    if os.geteuid() != 0:      # root writes anywhere
+        ro = isolated / "ro"
+        ro.mkdir()
+        ro.chmod(0o500)
+        try:
+            code, _, err = _cli(capsys, ["scene", "drum2d", "--out", str(ro / "run")])
+            assert code == 2 and "cannot be written" in err, err
+        finally:
+            ro.chmod(0o700)
+
+
+def test_refusals_after_init_but_before_any_compile(capsys, isolated, monkeypatch):
+    """Zero grains, baffle vs radius, fill vs count, rotations of a bed at rest, and memory (bed
+    and grid) are refused before settling: no folder is left, one line each."""
+    cases = [
+        (["box", "--set", "n_particles=0"], "built no grains (n_particles = 0)"),
+        (["drum2d", "--set", "diameter=0.1", "--set", "baffles=large", "--set", "baffle_length=0.06"],
+         "baffle_length = 0.06 m must be < drum radius 0.05 m"),
+        (["drum2d", "--set", "diameter=0.08", "--set", "fill=0.9"], "n_particles = "),
+        (["heat_drum2d", "--set", "rpm=0", "--rotations", "1"], "needs a turning drum (rpm = 0)"),
+    ]
+    for argv, needle in cases:
+        code, _, err = _cli(capsys, ["scene", *argv, "--out", str(isolated / "o")])
+        assert code == 2 and needle in err and err.strip().count("\n") == 0, err
+        assert not (isolated / "o").exists(), argv
+    monkeypatch.setenv("SSF_MEMORY_AVAILABLE", str(200 * 2 ** 20))   # a 200 MiB machine
+    code, _, err = _cli(capsys, ["scene", "drum3d", "--set", "n_particles=1000000", "--out", str(isolated / "o")])
+    assert code == 2 and "n_particles = 1000000 grains" in err and "reduce n_particles" in err, err
+    monkeypatch.setenv("SSF_MEMORY_AVAILABLE", str(2 ** 30))
+    code, _, err = _cli(capsys, ["scene", "drum3d", "--set", "diameter=3", "--set", "length=3",
+                                 "--set", "n_particles=1000", "--out", str(isolated / "o")])
+    assert code == 2 and "cell grid" in err and "reduce the size of the container" in err, err
+    assert not (isolated / "o").exists()
+
+
+def test_huge_drum3d_bed_is_generated_layer_by_layer():
+    """The 3 m x 3 m drum the tester ran allocated 17 GB before settling: the lattice is now
+    made one layer at a time, so picking the grains takes memory in proportion to them."""
+    import resource
+    from ssf_taichi import fill
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    x = fill.cubic_in_cylinder(1.5, 3.0, 20000, 0.0049, rng=np.random.default_rng(0))
+    grown_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    assert x.shape == (20000, 3) and grown_kb < 400 * 1024, grown_kb   # < 400 MB (full lattice: ~17 GB)
+
+
+# ------------------------------------------------------------------ Python API
+
+BAD_API = [
+    (dict(rotations=True), "rotations = True is not a number"),
+    (dict(rotations="3"), "rotations = '3' is not a number"),
+    (dict(duration_s=float("nan")), "duration = nan is not a finite number"),
+    (dict(seed=2.5), "seed = 2.5 is not an integer"),
+    (dict(seed=-1), "seed = -1 is out of range"),
+    (dict(frames=1.5), "frames = 1.5 is not an integer"),
+    (dict(frames=-1), "frames = -1 is out of range"),
+    (dict(dt=float("inf")), "dt = inf is not a finite number"),
+    (dict(movie="avi"), "movie = 'avi' is not allowed"),
+    (dict(arch="tpu"), "arch = 'tpu' is not allowed"),
+    (dict(precision="f16"), "precision = 'f16' is not allowed"),
+    (dict(overrides=[("fill", 0.3)]), "overrides"),
+    (dict(overrides={"fill": float("nan")}), "fill = nan is not a finite number"),
+    (dict(overrides={"n_particles": 12.7}), "n_particles = 12.7 is not valid"),
+    (dict(overrides={"n_particles": True}), "n_particles = True is not valid"),
+    (dict(overrides={"baffles": 3}), "baffles = 3 is not allowed"),
+    (dict(overrides={"init_file": 5}), "init_file = 5 is not valid"),
+    (dict(overrides={"fill": np.float64("nan")}), "fill = nan"),
+    (dict(stop_when=5), "stop_when = 5"),
+    (dict(metrics_every_s=0.0), "metrics_every_s = 0 is out of range"),
+    (dict(checkpoint_every_s=-1.0), "checkpoint_every = -1 is out of range"),
+    (dict(overwrite=True, resume=True, out_dir="o"), "both given"),
+    (dict(resume=True, out_dir=None), "--resume needs the run folder"),
+    (dict(out_dir=5), "out = 5 is not allowed; allowed: a string"),
+    (dict(live="yes"), "live = 'yes' is not allowed; allowed: true or false"),
+    (dict(rotations=1.0, duration_s=1.0), "both given"),
+]
+
+
+@pytest.mark.parametrize("kw, needle", BAD_API, ids=[str(c[0])[:40] for c in BAD_API])
+def test_bad_api_arguments_raise_one_line(isolated, kw, needle):
+    from ssf_taichi.run import run_scene
+    kw = dict(kw)
+    kw.setdefault("out_dir", str(isolated / "o"))
+    with pytest.raises(SSFInputError) as ei:
+        run_scene("drum2d", kw.pop("overrides", None), log=lambda s: None, progress=False, **kw)
+    msg = str(ei.value)
+    assert needle in msg and "allowed" in msg and "\n" not in msg, msg
+    assert not (isolated / "o").exists()
+
+
+def test_subprocess_refusals_show_no_traceback(tmp_path, ssf_cache):
+    f = _write(tmp_path / "ragged.csv", "x,y,z,radius\n0,0,0.01,0.002\n1,2\n")
+    env = dict(os.environ, SSF_CACHE=str(ssf_cache),
+               PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    for argv, needle in [(["drum2d", "--set", "fill=nan"], "fill = nan"),
+                         (["box", "--set", f"init_file={f}"], "line 3 has 2 values"),
+                         (["drum2d", "--out", f], "is an existing file")]:
+        res = subprocess.run([sys.executable, "-m", "ssf_taichi", "scene", *argv, "--no-progress"],
+                             capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+        assert res.returncode == 2, res.stderr
+        assert "Traceback" not in res.stderr and needle in res.stderr, res.stderr
+        assert res.stderr.strip().count("\n") == 0, res.stderr
+
+
+# ------------------------------------------------------------------ signals, checkpoint, resume
+
+RUN = ["--set", "n_particles=60", "--set", "diameter=0.12", "--set", "baffles=small",
+       "--set", "baffle_length=0.03", "--set", "settle_time=0.05", "--set", "rpm=30",
+       "--duration", "1.0", "--frames", "4", "--movie", "gif", "--no-progress", "--checkpoint-every", "1e-6"]
+
+
+def _overrides():
+    return dict(kv.split("=", 1) for kv in RUN[1:12:2])
+
+
+def _child(args, env, cwd):
+    return subprocess.Popen([sys.executable, "-m", "ssf_taichi", "scene", "drum2d", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=cwd)
+
+
+def _wait_for_checkpoint_then(proc, out: Path, sig, rng, summaries: list, min_step: int):
+    """Poll summary.json (each read must be valid JSON) until a checkpoint at `min_step` or
+    later exists, wait a random 0-0.1 s, send `sig`; returns (exit code, stderr)."""
+    t0 = time.time()
+    while time.time() - t0 < 180:
+        f = out / "summary.json"
+        if f.exists():
+            s = json.loads(f.read_text())      # never half-written
+            summaries.append(s["status"])
+            if s.get("checkpoint", {}).get("step", -1) >= min_step:
+                break
+        assert proc.poll() is None, proc.communicate()[1][-3000:]
+        time.sleep(0.01)
+    time.sleep(rng.uniform(0.0, 0.1))
+    proc.send_signal(sig)
+    out_, err = proc.communicate(timeout=180)
+    return proc.returncode, err
+
+
+def test_sigkill_sigterm_resume_equals_uninterrupted_run(tmp_path, ssf_cache, monkeypatch):
+    from ssf_taichi import checkpoint
+    from ssf_taichi.run import run_scene
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    rng = random.Random()
+    # the uninterrupted reference, in-process (also settles and caches the bed)
+    ref = tmp_path / "ref"
+    s_ref = run_scene("drum2d", _overrides(), duration_s=1.0, out_dir=ref, frames=4, movie="gif",
+                      progress=False, checkpoint_every_s=1e9, log=lambda s: None)   # only the final one
+    assert s_ref["status"] == "completed"
+    assert abs(s_ref["parameters_si"]["fill_effective"] - 0.122) < 0.001   # 60 grains, not fill = 0.33
+    assert any("entropy of mixing" in w and "not meaningful" in w for w in s_ref["warnings"])
+    assert s_ref["resources"]["total_bytes"] > 0 and s_ref["resources"]["grid_cells"] > 0
+
+    env = dict(os.environ, SSF_CACHE=str(ssf_cache),
+               PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
+    out = tmp_path / "run"
+    seen = []
+    n = s_ref["steps"]
+    code, err = _wait_for_checkpoint_then(_child([*RUN, "--out", str(out)], env, tmp_path), out,
+                                          signal.SIGKILL, rng, seen, int(rng.uniform(0.02, 0.4) * n))
+    assert code == -signal.SIGKILL, err[-2000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "running" and set(seen) == {"running"}   # killed: no chance to write more
+    k1 = checkpoint.load(out / "checkpoint.npz")["meta"]["step"]   # may be newer than the summary says
+    assert k1 >= s["checkpoint"]["step"]
+
+    code, err = _wait_for_checkpoint_then(_child(["--resume", str(out), "--no-progress"], env, tmp_path),
+                                          out, signal.SIGTERM, rng, seen, k1 + int(rng.uniform(0.02, 0.2) * n))
+    assert code == 143, err[-3000:]
+    assert "interrupted by SIGTERM" in err and "Traceback" not in err, err[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and "SIGTERM" in s["error"]
+    assert s["resumed"][0]["from_step"] == k1
+    assert (out / "movie.gif").stat().st_size > 0 and (out / "plots" / "entropy.png").stat().st_size > 0
+
+    res = subprocess.run([sys.executable, "-m", "ssf_taichi", "scene", "drum2d", "--resume", str(out),
+                          "--set", "n_particles=60", "--no-progress"],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=240)
+    assert res.returncode == 0, res.stderr[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and len(s["resumed"]) == 2
+    assert s["steps"] == s_ref["steps"]
+    assert s["results"] == json.loads((ref / "summary.json").read_text())["results"]
+    assert (out / "metrics.csv").read_text() == (ref / "metrics.csv").read_text()
+    a = checkpoint.load(ref / "checkpoint.npz")["fields"]
+    b = checkpoint.load(out / "checkpoint.npz")["fields"]
+    for k in ("s.x", "s.v", "nl.nbr"):
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    for k in range(4):
+        f = f"frames/frame_{k:05d}.png"
+        assert (out / f).read_bytes() == (ref / f).read_bytes(), f
+    # a completed run is not resumed again; --overwrite replaces it
+    res = subprocess.run([sys.executable, "-m", "ssf_taichi", "scene", "drum2d", "--resume", str(out)],
+                         capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert res.returncode == 2 and "holds a completed run" in res.stderr, res.stderr[-2000:]
+
+
+def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch):
+    """A scene with a physics module (hyphal bonds: per-bond fields, a count, seeded strengths)
+    stopped by KeyboardInterrupt from inside the run (status interrupted) and resumed through
+    the Python API gives the metrics and bonds of the uninterrupted run, bit for bit."""
+    from ssf_taichi import checkpoint
+    from ssf_taichi.run import run_scene
+    from scenes import bonds2d
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    over, dur = dict(bonds2d.SMOKE_TEST["set"]), bonds2d.SMOKE_TEST["duration_s"]
+    kw = dict(frames=0, movie="none", progress=False, log=lambda s: None)
+    ref = run_scene("bonds2d", over, duration_s=dur, out_dir=tmp_path / "ref", checkpoint_every_s=1e9, **kw)
+    rows = {"n": 0}
+
+    def stop(row):
+        rows["n"] += 1
+        if rows["n"] == 30:
+            raise KeyboardInterrupt
+        return False
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_scene("bonds2d", over, duration_s=dur, out_dir=out, checkpoint_every_s=1e-9, stop_when=stop, **kw)
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+    with pytest.raises(SSFInputError, match="holds a previous run"):
+        run_scene("bonds2d", over, duration_s=dur, out_dir=out, **kw)
+    with pytest.raises(SSFInputError, match=r"--set strength = '30' differs from the checkpoint"):
+        run_scene("bonds2d", {"strength": "30"}, out_dir=out, resume=True, **kw)
+    res = run_scene("bonds2d", None, out_dir=out, resume=True, **kw)
+    assert res["status"] == "completed" and res["results"]["bonds"] == ref["results"]["bonds"]
+    assert (out / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
+    a = checkpoint.load(tmp_path / "ref" / "checkpoint.npz")["fields"]
+    b = checkpoint.load(out / "checkpoint.npz")["fields"]
+    assert set(a) == set(b) and any("bonds" in k for k in a)
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)

@@ -1,0 +1,102 @@
+"""Parameter sweeps (ssf_taichi/sweep.py) on a local dask cluster: the grid is validated before
+anything runs, every run gets its folder and a row in sweep.csv, plots per result and swept key,
+one failing run does not stop the others, and a rerun skips finished runs and retries failed ones.
+
+Runs use the tiny scene tests/data/sweep_probe_scene.py (6 grains, 96 steps) on two worker
+processes; the parent (pytest) never initialises Taichi. The run on an external scheduler is in
+tests/test_sweep_scheduler.py.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import shlex
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed")
+
+from ssf_taichi.cli import main  # noqa: E402
+from ssf_taichi.errors import SSFInputError  # noqa: E402
+from ssf_taichi.sweep import parse_grid, plan  # noqa: E402
+
+SCENE = str(Path(__file__).resolve().parent / "data" / "sweep_probe_scene.py")
+
+
+def test_parse_grid_and_plan():
+    g = parse_grid(["k=0,1, 2", "n=4,6"])
+    assert g == {"k": ["0", "1", "2"], "n": ["4", "6"]}
+    for bad, needle in (["k"], "KEY=V1"), (["k="], "at least one value"), (["k=1", "k=2"], "twice"):
+        with pytest.raises(SSFInputError, match=needle):
+            parse_grid(bad)
+    specs = plan(SCENE, g, {"fail_k": "5"}, seeds=2)
+    assert len(specs) == 3 * 2 * 2
+    assert specs[0].name == "k=0_n=4_seed0" and specs[1].name == "k=0_n=4_seed1"
+    assert specs[2].name == "k=0_n=6_seed0" and specs[-1].name == "k=2_n=6_seed1"
+    assert specs[0].params == {"fail_k": "5", "k": "0", "n": "4"} and specs[0].resolved["k"] == 0
+    with pytest.raises(SSFInputError, match=r"k = 500 .* out of range"):
+        plan(SCENE, {"k": ["1", "500"]})
+    with pytest.raises(SSFInputError, match="unknown parameter"):
+        plan(SCENE, {"nope": ["1"]})
+    with pytest.raises(SSFInputError, match="both swept"):
+        plan(SCENE, {"k": ["1"]}, {"k": "2"})
+
+
+def test_bad_grid_value_exits_2_before_any_run(tmp_path, capsys):
+    code = main(["sweep", SCENE, "--grid", "k=1,500", "--out", str(tmp_path / "sw")])
+    assert code == 2 and "k = 500" in capsys.readouterr().err
+    assert not (tmp_path / "sw").exists()
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return {r["run"]: r for r in csv.DictReader(fh)}
+
+
+def test_local_sweep_failure_then_rerun(tmp_path, capsys):
+    out = tmp_path / "sw"
+    marker = tmp_path / "fail-now"
+    marker.write_text("")
+    argv = ["sweep", SCENE, "--grid", "k=0,1", "--set", "fail_k=1", "--set", f"marker={marker}",
+            "--duration", "0.002", "--out", str(out), "--workers", "2", "--no-progress"]
+    assert main(argv) == 3                         # one run failed, the other completed
+    err = capsys.readouterr().err
+    assert "failed: k=1_seed0" in err and "fails on purpose" in err
+    rows = _rows(out / "sweep.csv")
+    assert list(rows) == ["k=0_seed0", "k=1_seed0"]
+    ok, bad = rows["k=0_seed0"], rows["k=1_seed0"]
+    assert ok["status"] == "completed" and ok["k"] == "0" and ok["seed"] == "0"
+    assert float(ok["k_squared"]) == 0.0 and float(ok["run_time_s"]) > 0 and int(ok["steps"]) == 96
+    assert bad["status"] == "failed" and "fails on purpose" in bad["error"]
+    assert (out / "runs" / "k=1_seed0" / "error.txt").exists()
+    done = out / "runs" / "k=0_seed0" / "summary.json"
+    s = json.loads(done.read_text())
+    assert s["status"] == "completed" and s["seed"] == 0
+    cmd = shlex.split(s["command"])                # re-runnable as written
+    assert cmd[:5] == ["python", "-m", "ssf_taichi", "scene", SCENE]
+    assert f"marker={marker}" in cmd and "--out" in cmd and cmd[cmd.index("--out") + 1] == str(done.parent)
+    mtime = done.stat().st_mtime_ns
+
+    marker.unlink()                                # the failure is fixed: rerun the same sweep
+    assert main(argv) == 0
+    rows = _rows(out / "sweep.csv")
+    assert [r["status"] for r in rows.values()] == ["completed", "completed"]
+    assert float(rows["k=1_seed0"]["k_squared"]) == 1.0
+    assert done.stat().st_mtime_ns == mtime        # the finished run was not run again
+    assert (out / "runs" / "k=1_seed0.previous" / "error.txt").exists()   # the failed one kept aside
+    assert "2 of 2 runs completed (1 finished earlier)" in capsys.readouterr().out
+    plots = sorted(p.name for p in (out / "plots").glob("*.png"))
+    assert plots == ["drop_m_vs_k.png", "k_squared_vs_k.png"]
+    js = json.loads((out / "sweep.json").read_text())
+    assert js["grid"] == {"k": ["0", "1"]} and len(js["runs"]) == 2
+
+
+def test_held_above_stop_rule():
+    from ssf_taichi.sweep import HeldAbove
+    import pickle
+    stop = pickle.loads(pickle.dumps(HeldAbove("entropy", 0.9, rotations=0.25)))   # runs on a worker
+    S = [0.5] * 10 + [0.91] * 10 + [0.8] + [0.95] * 40
+    fired = [k for k, s in enumerate(S) if stop(dict(rotations=0.01 * k, entropy=s, time_s=k))]
+    assert fired[0] == 21 + 25          # held from sample 21 (after the dip) for 0.25 rotation
+    assert not HeldAbove()(dict(rotations=0.0, entropy=""))   # a row without the metric
