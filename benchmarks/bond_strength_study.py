@@ -52,7 +52,7 @@ def run_case(strength, seed, a, out: Path):
         if s.get("status") == "completed":
             return s
     cmd = [sys.executable, "-m", "ssf_taichi", "scene", "bonds2d", "--set", f"strength={strength}",
-           "--seed", str(seed), "--rotations", str(a.rotations), "--out", str(d), "--no-progress",
+           "--seed", str(seed), "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress",
            "--frames", str(a.frames), "--movie", "mp4" if a.frames else "none"]
     for kv in a.set:
         cmd += ["--set", kv]

@@ -142,7 +142,8 @@ class Runner:
             t0 = time.perf_counter()
             try:
                 s = run_scene("ssf_drum", overrides=overrides, duration_s=hours * 3600.0, out_dir=d, frames=0,
-                              movie="none", progress=False, metrics_every_s=600.0, log=lambda *a: None)
+                              movie="none", progress=False, metrics_every_s=600.0, log=lambda *a: None,
+                              overwrite=True)   # an unfinished earlier attempt is replaced
             except Exception as e:   # recorded; the other runs go on
                 rec["status"] = "failed"
                 rec["error"] = f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"[:400]

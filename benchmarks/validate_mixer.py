@@ -39,7 +39,7 @@ def run_case(case, a, out: Path, extra=()):
     if a.resume and summ.exists() and json.loads(summ.read_text()).get("status") == "completed":
         return tag, json.loads(summ.read_text())
     cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--set", f"case={case}",
-           "--rotations", str(a.rotations), "--out", str(d), "--no-progress", "--frames", str(a.frames)]
+           "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress", "--frames", str(a.frames)]
     for kv in list(a.set) + list(extra):
         cmd += ["--set", kv]
     with open(out / f"{tag}.log", "w") as log:

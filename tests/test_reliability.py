@@ -177,12 +177,16 @@ def test_output_folder_checks(capsys, isolated):
     for out, needle in [(a_file, "is an existing file"), (str(isolated / "a_file" / "below"), "lies below the file")]:
         code, _, err = _cli(capsys, ["scene", "drum2d", "--out", out])
         assert code == 2 and needle in err and "Traceback" not in err, err
-    busy = isolated / "busy"           # a folder holding no run: used, its files are kept
+    busy = isolated / "busy"           # a non-empty folder: refused, its files are kept
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
     code, _, err = _cli(capsys, ["scene", "box", "--set", "n_particles=0", "--out", str(busy)])
-    assert code == 2 and "built no grains" in err, err      # got past the folder check
+    assert code == 2 and "is not empty (notes.txt)" in err and "--overwrite" in err, err
     assert (busy / "notes.txt").read_text() == "mine"
+    empty = isolated / "empty"         # an empty folder is used
+    empty.mkdir()
+    code, _, err = _cli(capsys, ["scene", "box", "--set", "n_particles=0", "--out", str(empty)])
+    assert code == 2 and "built no grains" in err, err      # got past the folder check
     used = isolated / "used"           # a folder holding a run: refused, --overwrite replaces it
     used.mkdir()
     (used / "metrics.csv").write_text("time_s\n0.0\n")

@@ -1,12 +1,12 @@
 """Run folder writer: the output contract.
 
 Contract: `prepare_out_dir(out, overwrite, resume)` checks the run folder before any work (an
-existing file or a path below a file, a folder holding a previous run (RUN_MARKERS) without
---overwrite/--resume, a folder that cannot be written: SSFInputError naming --out) and creates
-it; it returns the folders it created, so a run refused before it starts can remove them again
-(`remove_created`). `clean_run_dir(out)` (--overwrite, once the new run is ready to start)
-empties a folder that holds a previous run; a folder holding no run is never cleaned, and the
-files in it (a caller's log) stay.
+existing file or a path below a file, a non-empty folder (a previous run, RUN_MARKERS, or any
+other file but OWN_FILES, the sweep's run log) without --overwrite/--resume, a folder that
+cannot be written: SSFInputError naming --out) and creates it; it returns the folders it
+created, so a run refused before it starts can remove them again (`remove_created`).
+`clean_run_dir(out)` (--overwrite, once the new run is ready to start) empties the folder but
+for OWN_FILES.
 `RunWriter(out_dir, rows=None)` writes, incrementally so an interrupted run keeps what it wrote:
   metrics.csv   one row per metric sample, flushed at once; columns fixed by the first row
                 (`rows`: the rows of a resumed run, written again first),
@@ -30,10 +30,12 @@ import numpy as np
 
 from ..errors import SSFInputError
 
-#: what marks a folder as holding a run (the only kind of folder --overwrite cleans)
+#: what marks a folder as holding a run
 RUN_MARKERS = ("summary.json", "metrics.csv", "checkpoint.npz", "frames")
-OUT_ALLOWED = ("a new folder, or one holding no run; an existing run folder with --overwrite "
-               "(replaces the run) or --resume (continues it)")
+#: files a caller may put into the folder before the run (the sweep's run log)
+OWN_FILES = ("log.txt",)
+OUT_ALLOWED = ("a new or empty folder; a non-empty one with --overwrite (emptied once the new run "
+               "is ready to start) or, for a stopped run, --resume (continues it)")
 
 
 def default_out_dir(scene: str, root: str | Path = "outputs") -> Path:
@@ -87,9 +89,13 @@ def prepare_out_dir(out, overwrite: bool = False, resume: bool = False) -> list[
     if resume:
         if not out.is_dir():
             _refuse(out, "does not exist", "the folder of a run that wrote a checkpoint", name)
-    elif holds_run(out) and not overwrite:
+    elif not overwrite and out.is_dir():
         found = [m for m in RUN_MARKERS if (out / m).exists()]
-        _refuse(out, f"holds a previous run ({', '.join(found)})")
+        other = sorted(p.name for p in out.iterdir() if p.name not in OWN_FILES and p.name not in found)
+        if found:
+            _refuse(out, f"holds a previous run ({', '.join(found)})")
+        if other:
+            _refuse(out, f"is not empty ({', '.join(other[:3])}{', ...' if len(other) > 3 else ''})")
     created = []
     missing = []
     p = out
@@ -110,11 +116,13 @@ def prepare_out_dir(out, overwrite: bool = False, resume: bool = False) -> list[
 
 
 def clean_run_dir(out) -> None:
-    """Empty a folder holding a previous run (--overwrite); any other folder is left alone."""
+    """Empty the folder (--overwrite), but for OWN_FILES."""
     out = Path(out)
-    if not holds_run(out):
+    if not out.is_dir():
         return
     for item in out.iterdir():
+        if item.name in OWN_FILES:
+            continue
         if item.is_dir() and not item.is_symlink():
             shutil.rmtree(item)
         else:
