@@ -9,21 +9,17 @@ of mean bond strengths, the thesis' three strengths (9.4, 18.9, 37.8 mN) for sev
     seed-mean curve), and the width of the rise (strength from 10 % to 90 % aggregated);
   - plots: fraction aggregated vs mean strength (Fig. 6.9b, every seed and the mean) and the
     aggregate fractions vs rotations at the thesis strengths (Fig. 6.9a).
-Each case is a separate `python -m ssf_taichi scene bonds2d` process (--jobs at a time).
+Each case is a run of a sweep (ssf_taichi.sweep on Dask, --jobs worker processes): a rerun
+reuses the finished runs and retries the others.
 
     python benchmarks/bond_strength_study.py                          # ~12 min per run on 1 core
     python benchmarks/bond_strength_study.py --strengths 9.4 18.9 --seeds 0 --rotations 1
-    python benchmarks/bond_strength_study.py --resume                 # reuse finished runs
 """
 from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -44,24 +40,23 @@ def crossing(x, y, level):
     return None
 
 
-def run_case(strength, seed, a, out: Path):
-    d = out / f"s{strength:g}_seed{seed}"
-    summ = d / "summary.json"
-    if a.resume and summ.exists():
-        s = json.loads(summ.read_text())
-        if s.get("status") == "completed":
-            return s
-    cmd = [sys.executable, "-m", "ssf_taichi", "scene", "bonds2d", "--set", f"strength={strength}",
-           "--seed", str(seed), "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress",
-           "--frames", str(a.frames), "--movie", "mp4" if a.frames else "none"]
-    for kv in a.set:
-        cmd += ["--set", kv]
-    t0 = time.perf_counter()
-    with open(out / f"s{strength:g}_seed{seed}.log", "w") as log:
-        rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
-    s = json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"}
-    s["process_time_s"] = time.perf_counter() - t0
-    return s
+def run_cases(strengths, seeds, a, out: Path) -> list:
+    """One sweep (ssf_taichi.sweep on Dask: --jobs worker processes) over `strengths` x `seeds`;
+    returns [((strength, seed), summary dict)] (finished runs are reused on a rerun)."""
+    from ssf_taichi.sweep import run_sweep
+    if list(seeds) != list(range(seeds[0], seeds[0] + len(seeds))):
+        raise SystemExit(f"--seeds must be consecutive (a sweep runs first_seed .. first_seed + n - 1); got {seeds}")
+    fixed = dict(kv.split("=", 1) for kv in a.set)
+    res = run_sweep("bonds2d", {"strength": [f"{x:g}" for x in strengths]}, fixed=fixed, seeds=len(seeds),
+                    first_seed=seeds[0], rotations=a.rotations, out_dir=out, workers=max(1, a.jobs),
+                    frames=a.frames, progress=False, log=lambda *m: None)
+    results = []
+    for row in res["runs"]:
+        summ_p = Path(res["out"]) / row["folder"] / "summary.json"
+        summ = json.loads(summ_p.read_text()) if summ_p.exists() else {"status": row.get("status")}
+        summ["process_time_s"] = row.get("run_time_s")
+        results.append(((float(row["strength"]), int(row["seed"])), summ))
+    return results
 
 
 def main(argv=None):
@@ -75,21 +70,18 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], help="extra scene KEY=VALUE (e.g. baffles=large)")
     ap.add_argument("--out", default="outputs/bond_strength_study")
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="(kept for old commands: a rerun always reuses finished runs)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    cases = []
-    for s in sorted(set(a.strengths) | set(THESIS_STRENGTHS)):
-        seeds = a.seeds if any(abs(s - t) < 1e-9 for t in THESIS_STRENGTHS) else a.seeds[:1]
-        cases += [(s, k) for k in seeds]
-    # the thesis strengths first (every seed), then the others; each seed's bed is premixed once
-    # (cached) by its first run
-    thesis = lambda s: any(abs(s - t) < 1e-9 for t in THESIS_STRENGTHS)  # noqa: E731
-    cases.sort(key=lambda c: (not thesis(c[0]), c[0], c[1]))
+    thesis = [x for x in sorted(set(a.strengths) | set(THESIS_STRENGTHS))
+              if any(abs(x - t) < 1e-9 for t in THESIS_STRENGTHS)]
+    others = [x for x in sorted(set(a.strengths)) if x not in thesis]
     t_all = time.perf_counter()
-    with ThreadPoolExecutor(max(1, a.jobs)) as pool:
-        results = list(pool.map(lambda c: (c, run_case(c[0], c[1], a, out)), cases))
+    # the thesis strengths for every seed, the others for the first seed: two sweeps
+    results = run_cases(thesis, a.seeds, a, out / "thesis_strengths")
+    if others:
+        results += run_cases(others, a.seeds[:1], a, out / "other_strengths")
     rows = []
     for (s, seed), summ in results:
         b = summ.get("results", {}).get("bonds", {})
