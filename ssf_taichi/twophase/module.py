@@ -29,7 +29,7 @@ import numpy as np
 from ..errors import SSFInputError
 from ..modules.base import PhysicsModule
 from ..modules.history import ZERO_C_K
-from .params import MW_O2, P_ATM, R_GAS, MW_WATER, MW_AIR, TwoPhaseParams, psat_Pa
+from .params import MW_O2, MW_WATER, R_GAS, TwoPhaseParams, psat_Pa
 
 
 class TwoPhaseModule(PhysicsModule):
@@ -167,11 +167,8 @@ class TwoPhaseModule(PhysicsModule):
         if p.gas is not None:
             Q = self.aeration_slab(t)
             row["aeration_L_min"] = p.gas.aeration.rate(t) * 60e3
-            out_q = Q * s._outq_host
             g = s.gas()
-            mask = s.fb.to_numpy()[:s.n_faces] < 0
-            a = s.fa.to_numpy()[:s.n_faces][mask]
-            q = Q * s.fq.to_numpy()[:s.n_faces][mask]
+            a, q = s.outlet_cell, Q * s.outlet_q_unit
             if q.sum() > 0:
                 T_out = float((q * g["T"][a]).sum() / q.sum())
                 C_out = float((q * g["C"][a]).sum() / q.sum())
@@ -180,7 +177,6 @@ class TwoPhaseModule(PhysicsModule):
             else:
                 row["T_outlet_C"] = row["rh_outlet"] = float("nan")
             row["T_gas_mean_C"] = float(g["T"].mean()) - ZERO_C_K
-            del out_q
         c = s.counters()
         prev = self.series[-1] if self.series else None
         if prev is not None and c["steps"] > prev["steps"]:

@@ -136,8 +136,8 @@ def _maps_movie(m, run_dir, plt, movie):
 
 
 def _save(fig, path):
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
     import matplotlib.pyplot as plt
+    from ..io.plots import _save as save_png
+    save_png(fig, path)
     plt.close(fig)
     return path

@@ -143,6 +143,8 @@ class TwoPhaseSolver:
         through = np.bincount(a, weights=q, minlength=nc) + np.bincount(b[b >= 0], weights=q[b >= 0], minlength=nc) + qin
         self.v_unit = through / (2 * grid.face_m2)
         self._outq_host, self._qin_host, self.counts = outq, qin, grid.counts.astype(float)
+        out = b < 0    # faces into the headspace: the outlet (host copies, for the read-out)
+        self.outlet_cell, self.outlet_q_unit = a[out], q[out]
         self.eV = g.porosity * grid.volume_m3
         self.rcp = g.rho_air * g.cp_gas
         self.mf_a, self.mf_b = MW_AIR, MW_WATER * g.rho_air
