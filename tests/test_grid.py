@@ -256,7 +256,8 @@ def test_grains_on_domain_faces_are_accepted(dim):
     x[0, 0] = lo[0]
     x[2, 0] = hi[0]
     sim = _sim(x, lo, hi)
-    sim.check()
+    sim.check()                                   # raises SimulationError if a grain is 'outside'
+    assert int(sim.grid.count.to_numpy().sum()) == 3   # every grain sits in a cell of the grid
 
 
 def test_default_box_accepts_its_own_extreme_grains():
