@@ -8,8 +8,9 @@ Baffles: four straight plates normal to the wall, evenly spaced, one grain thick
 built from overlapping geometry particles turning with the mantle.
 Particle counts: the thesis' N for (D, fill) when listed (docs/model.md section 2.5, Table 2.2),
 otherwise the random-packing estimate of that section; `n_particles` > 0 overrides.
-Reports: entropy of mixing vs rotations, mixing time at S = 0.9, top-area/volume ratio
-(Eq. A4) and Froude number.
+Reports: entropy of mixing vs rotations, mixing time at S = 0.9, dynamic surface angle (least-
+squares line through the free surface, ssf_taichi.analysis.surface, mean and sd from 0.25
+rotations on), top-area/volume ratio (Eq. A4) and Froude number.
 stiffness_scale s (verification, docs/model.md section 1.6): k_n x s and eta_n x sqrt(s), so the
 restitution is unchanged and the default dt (t_n/100) shrinks as 1/sqrt(s).
 """
@@ -35,6 +36,9 @@ PARAMS = [
     Param("init_file", "", "-", "CSV/NPZ particle file (x, y=vertical, radius[, vx, vy][, tag]) instead of fill-and-settle"),
     Param("settle_time", 1.0, "s", "maximum settling time before rotation starts", lo=0.0, hi=20.0),
     Param("rotation", False, "-", "integrate grain spins (off in ch. 2)"),
+    Param("friction_cap", "abs", "-", "Coulomb cap of Eq. 2.4: mu |F_n| (abs, thesis) or mu max(F_n, 0) "
+          "(compressive: no friction while the dashpot pulls; docs/model.md section 1.3)",
+          choices=("abs", "compressive")),
     Param("stiffness_scale", 1.0, "-", "k_n multiplier; eta_n scales with its square root so the "
           "restitution stays the same, and the default dt follows t_n ~ 1/sqrt(k_n)", lo=1e-3, hi=1e6),
 ]
@@ -56,7 +60,8 @@ def build(p, ctx):
     R = D / 2
     ks = p["stiffness_scale"]
     # k_n x ks and eta_n x sqrt(ks): beta t_n, hence e = exp(-beta t_n), is unchanged
-    mat = WHEAT.with_(rotation=p["rotation"], k_n=WHEAT.k_n * ks, eta_n=WHEAT.eta_n * math.sqrt(ks))
+    mat = WHEAT.with_(rotation=p["rotation"], k_n=WHEAT.k_n * ks, eta_n=WHEAT.eta_n * math.sqrt(ks),
+                      friction_cap=p["friction_cap"])
     n = p["n_particles"] or particle_count(D, eps)
     omega = p["rpm"] * 2 * math.pi / 60
     blen = p["baffle_length"] or {"none": 0.0, "small": 0.05, "large": 0.10}[p["baffles"]]
@@ -75,8 +80,10 @@ def build(p, ctx):
     if fill_eff < 0.5:
         results["top_area_volume_ratio_per_m"] = top_area_volume_ratio(R, fill_eff)
     return Setup(model=model, view=View(2, lo, hi, width_px=480), omega=omega,
-                 analysis={"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)}} if n else {},
+                 analysis=({"entropy": {"cell_size": entropy_cell_size_2d(n, bed_area)},
+                            "surface": {"omega_sign": 1.0 if omega >= 0 else -1.0}} if n else {}),
                  results=results,
                  parameters_si={"diameter_m": D, "fill": eps, "fill_effective": fill_eff, "omega_rad_s": omega,
                                 "baffle_length_m": blen, "n_particles": n, "stiffness_scale": ks,
+                                "friction_cap": mat.friction_cap,
                                 "k_n_N_m": mat.k_n, "eta_n_kg_s": mat.eta_n})

@@ -2,7 +2,8 @@
 
 Contract: `RunAnalysis(setup, sim, writer)` only reads simulation state. `sample()` appends one
 metrics row (time_s, rotations, entropy, kinetic_energy_J, max_overlap_rel, viscous_share, plus
-3D slice entropy and each module's metrics); `render()` returns the current frame, readable
+3D slice entropy, the 2D surface angle when the scene asks for it (analysis "surface") and each
+module's metrics); `render()` returns the current frame, readable
 on its own (io/render.decorate: scene title, time, rotations, the main metric (entropy; the range
 of the coloured field in its unit; moisture range; aggregate count), the view in 3D, a scale bar,
 and a colour legend or a colour bar in physical units; the picture is padded by FRAME_PAD_PX so
@@ -17,7 +18,7 @@ import math
 import numpy as np
 
 from .analysis import (axial_profile, entropy_3d_slices, entropy_of_mixing, fit_dispersion,
-                       mixing_time, rotations_to_mixed)
+                       mixing_time, rotations_to_mixed, surface_angle)
 from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import GEOMETRY_RGB, decorate, pad_view, render, scalar_colors, tag_colors, view_label
@@ -64,6 +65,10 @@ class RunAnalysis:
                 row["entropy"] = float(entropy_of_mixing(x, st["tag"], ent["cell_size"]))
         else:
             row["entropy"] = ""
+        srf = cfg.get("surface")
+        if srf is not None:
+            ang = surface_angle(st["x"], st["radius"], omega_sign=srf.get("omega_sign", 1.0)) if sim.n else math.nan
+            row["surface_angle_deg"] = ang if math.isfinite(ang) else ""
         row["kinetic_energy_J"] = diag["kinetic_energy_J"]
         row["max_overlap_rel"] = diag["max_overlap_rel"]
         nt = diag["tangential_contacts"]
@@ -162,6 +167,21 @@ class RunAnalysis:
         return decorate(img, self._view, title, status, legend=legend, colorbar=colorbar,
                         view_text=view_label(self.setup.view, self.setup.project))
 
+    def _surface_results(self, w, rot, srf) -> dict:
+        """Mean and standard deviation of the surface angle over the samples after the start-up
+        (rotations >= srf['from_rotations'], default 0.25: the bed first tilts from rest), and
+        its plot."""
+        ang = w.column("surface_angle_deg")
+        t0 = srf.get("from_rotations", 0.25)
+        use = np.isfinite(ang) & (np.nan_to_num(rot, nan=-1.0) >= t0)
+        if not use.any():
+            return {"surface_angle_deg": None, "surface_angle_sd_deg": None}
+        plots.plot_series(w.dir / "plots" / "surface_angle.png", rot, {"surface angle": ang}, "rotations (-)",
+                          "angle (deg)", f"{self.setup.model.info.get('title', '')} dynamic surface angle",
+                          hline=float(np.mean(ang[use])), hline_label=f"mean from {t0:g} rotations")
+        return {"surface_angle_deg": float(np.mean(ang[use])), "surface_angle_sd_deg": float(np.std(ang[use])),
+                "surface_angle_samples": int(use.sum())}
+
     def finish(self) -> dict:
         res = {}
         w = self.writer
@@ -177,6 +197,9 @@ class RunAnalysis:
             plots.plot_series(w.dir / "plots" / "entropy.png", xs, {"entropy of mixing": ent},
                               xlabel, "S (-)", f"{self.setup.model.info.get('title', '')} entropy of mixing",
                               hline=MIXED_ENTROPY)
+        srf = self.setup.analysis.get("surface")
+        if srf is not None:
+            res.update(self._surface_results(w, rot, srf))
         vs = w.column("viscous_share")
         if np.isfinite(vs).any():
             res["viscous_share_mean"] = float(np.nanmean(vs))

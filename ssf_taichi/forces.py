@@ -117,7 +117,10 @@ class _ContactTerm(ForceTerm):
         has_t = 0
         if ti.static(not normal_only):
             vt = vrel_t - vrel_t.dot(n) * n
-            ft, visc = tangential_force(vt, fn, mu, g)
+            f_cap = fn   # Coulomb cap mu |F_n| (thesis Eq. 2.4) or mu max(F_n, 0) (Material.friction_cap)
+            if ti.static(self.mat.friction_cap == "compressive"):
+                f_cap = ti.max(fn, 0.0)
+            ft, visc = tangential_force(vt, f_cap, mu, g)
             if vt.norm_sqr() > 0:
                 has_t = 1
         return fn * n + ft, ft, visc, has_t

@@ -22,6 +22,8 @@ BED_FACTOR = {False: 2.0, True: 2.5}
 STEPS_PER_CONTACT = 100      # thesis: dt = 2e-5 s ~ t_n / 100
 MIN_STEPS_PER_CONTACT = 10   # a user dt giving fewer steps per contact than this is refused
 TANGENTIAL_INTEGRATORS = ("auto", "exponential", "explicit")
+#: how the Coulomb cap of Eq. 2.4 reads the normal force (docs/model.md section 1.3)
+FRICTION_CAPS = ("abs", "compressive")
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,9 @@ class Material:
     'explicit' is the thesis' forward evaluation gamma |v_t|, stable for BED lambda dt < 2;
     'auto' (default) is explicit without rotation (the thesis' scheme, stable at t_n/100) and
     exponential with rotation (where the explicit term would need a 4x smaller step).
+    friction_cap: 'abs' (default, the thesis' Eq. 2.4 as printed) caps friction at mu |F_n|, so
+    friction still acts while the unclamped dashpot pulls at the end of a contact; 'compressive'
+    caps it at mu max(F_n, 0), no friction while the contact pulls (docs/model.md section 1.3).
     """
     d_p: float = 4.9e-3
     mass: float = 7.2e-5
@@ -54,6 +59,7 @@ class Material:
     clamp_normal: bool = False
     velocity_estimate: str = "predicted"
     tangential_integrator: str = "auto"
+    friction_cap: str = "abs"
 
     def __post_init__(self):
         for name in ("d_p", "mass", "k_n"):
@@ -68,6 +74,8 @@ class Material:
         if self.tangential_integrator not in TANGENTIAL_INTEGRATORS:
             raise SSFInputError("tangential_integrator must be one of "
                                 f"{', '.join(TANGENTIAL_INTEGRATORS)}; got {self.tangential_integrator!r}")
+        if self.friction_cap not in FRICTION_CAPS:
+            raise SSFInputError(f"friction_cap must be one of {', '.join(FRICTION_CAPS)}; got {self.friction_cap!r}")
         if self.eta_n ** 2 >= 4 * self.k_n * self.mass / 2 and self.eta_n > 0:
             m_eff = self.mass / 2
             raise SSFInputError(

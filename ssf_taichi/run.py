@@ -438,6 +438,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             for f in frames_w.frames_dir.glob("frame_*.png"):
                 if f not in frames_w.frames:
                     f.unlink()
+            if stop_when is not None:   # a stateful rule (sweep.HeldAbove) sees the rows before the resume
+                for row in writer.rows:
+                    stop_when(row)
             log(f"resumed at step {sim.step_count} (t = {sim.t:.6g} s) from {out / 'checkpoint.npz'}")
         sim.schedule.add(EverySteps(metric_every), timed(sample_metrics), name="metrics")
         from .io.exports import attach_run_exports   # streamed trajectory, --vtk-every (io/exports.py)

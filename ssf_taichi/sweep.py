@@ -11,7 +11,7 @@ Contract
       `key=value_..._seedS`.
   `run_sweep(scene, grid, fixed=None, seeds=1, rotations=None, duration_s=None, out_dir=None,
       scheduler=None, workers=None, frames=0, precision="f64", progress=True, log=print,
-      options=None, first_seed=0) -> dict`
+      options=None, first_seed=0, priority=None) -> dict`
       runs every RunSpec through `run.run_scene` into out_dir/runs/<name>/ (the usual outputs;
       `log.txt` with the run's log, `error.txt` with the traceback of a failed run), one Taichi
       CPU thread per run (TI_CPU_MAX_NUM_THREADS=1 in the worker; a worker process runs one run
@@ -19,13 +19,18 @@ Contract
       (default: the CPU cores), or, given `scheduler` (an address such as tcp://host:8786), the
       workers of that running scheduler (they must import ssf_taichi and see out_dir).
       A run whose summary.json says `completed` with the same parameters, seed and run length is
-      not run again (its row is read back: `skipped`); any other run (failed, interrupted,
-      missing, or stale) is run, an earlier folder moved aside to `<name>.previous`. A failing
+      not run again (its row is read back: `skipped`); a run that stopped before its end (killed
+      or interrupted) and left a checkpoint.npz of the same parameters and seed goes on from it
+      (`run_scene(resume=True)`; runs write a checkpoint every 300 s of wall time by default);
+      any other run (failed, missing, or stale) is run afresh, an earlier folder moved aside to
+      `<name>.previous`. A failing
       run does not stop the others: its row says `failed` with the error.
       `options(params) -> dict` (optional, called in the driver with each run's typed parameters)
       gives extra run_scene arguments for that run: its own `rotations` / `duration_s`,
       `metrics_every_s`, `stop_when` (picklable: it runs on the worker; `HeldAbove` ends a run
-      once a metric has stayed above a threshold for a while).
+      once a metric has stayed above a threshold for a while). `priority(params, seed) -> number`
+      (optional): dask runs the higher numbers first (several sweeps on one scheduler share
+      the queue, so a driver can run every case's first seed before any second seed).
       Returns dict(runs=[row, ...] in plan order, csv=Path, skipped=int, plots=[Path], out=Path).
   Outputs in out_dir (default outputs/sweep-<scene>-<hash of the sweep's definition>, so the
   same command finds its earlier runs):
@@ -159,9 +164,11 @@ def _command(scene, params, seed, rotations, duration_s, out, frames, precision)
     return cmd
 
 
-def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision="f64", extra=None) -> dict:
+def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision="f64", extra=None,
+            resume=False) -> dict:
     """One run of the sweep (executed on a dask worker); never raises for a failed run. `extra`:
-    more run_scene keyword arguments (metrics_every_s, stop_when)."""
+    more run_scene keyword arguments (metrics_every_s, stop_when, checkpoint_every_s). `resume`:
+    continue the run in `out` from its checkpoint (a run killed or interrupted earlier)."""
     os.environ["TI_CPU_MAX_NUM_THREADS"] = "1"
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     out = Path(out)
@@ -179,9 +186,14 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 logf.flush()
             try:
                 from .run import run_scene
-                run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,
-                          frames=frames, movie="gif" if frames else "none", precision=precision,
-                          seed=seed, progress=False, log=log, **(extra or {}))
+                if resume:
+                    log(f"resuming from {out / 'checkpoint.npz'}")
+                    run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,
+                              progress=False, log=log, resume=True, **(extra or {}))
+                else:
+                    run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,
+                              frames=frames, movie="gif" if frames else "none", precision=precision,
+                              seed=seed, progress=False, log=log, **(extra or {}))
             except BaseException as e:  # noqa: BLE001 - recorded in the row; the sweep goes on
                 err = f"{type(e).__name__}: {e}"
                 (out / "error.txt").write_text(traceback.format_exc())
@@ -240,6 +252,18 @@ def _finished(folder: Path, spec: RunSpec, rotations, duration_s) -> dict | None
     return row
 
 
+def _resumable(folder: Path, spec: RunSpec) -> bool:
+    """Whether the run in `folder` stopped before its end (killed: status 'running'; stopped by a
+    signal: 'interrupted') with a checkpoint of this spec (same seed and parameters) to go on from."""
+    if not (folder / "checkpoint.npz").is_file():
+        return False
+    row = row_from_folder(folder)
+    if row["status"] not in ("running", "interrupted"):
+        return False
+    chk = row.get("summary_check", {})
+    return chk.get("seed") == spec.seed and _jsonable(chk.get("parameters") or {}) == spec.resolved
+
+
 def default_out_dir(scene: str, grid, fixed, seeds, rotations, duration_s) -> Path:
     key = json.dumps(dict(grid=grid, fixed=fixed, seeds=seeds, rotations=rotations, duration_s=duration_s),
                      sort_keys=True)
@@ -294,7 +318,7 @@ def _client(scheduler, workers):
 def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1, rotations: float | None = None,
               duration_s: float | None = None, out_dir=None, scheduler: str | None = None,
               workers: int | None = None, frames: int = 0, precision: str = "f64", progress: bool = True,
-              log=print, options=None, first_seed: int = 0) -> dict:
+              log=print, options=None, first_seed: int = 0, priority=None) -> dict:
     if rotations is not None and duration_s is not None:
         raise SSFInputError("give either --rotations or --duration, not both")
     if workers is not None and workers < 1:
@@ -338,16 +362,21 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
     try:
         if todo:
             from distributed import as_completed
+            resume = {sp.name for sp in todo if _resumable(runs_dir / sp.name, sp)}
+            if resume:
+                log(f"  {len(resume)} runs go on from their checkpoints: {', '.join(sorted(resume))}")
             for sp in todo:
                 folder = runs_dir / sp.name
-                if folder.exists():   # failed, interrupted or stale: keep it beside, start afresh
+                if folder.exists() and sp.name not in resume:   # failed or stale: keep it beside, start afresh
                     old = runs_dir / f"{sp.name}.previous"
                     shutil.rmtree(old, ignore_errors=True)
                     folder.rename(old)
             client, cluster = _client(scheduler, workers)
             futs = {client.submit(run_one, scene, sp.params, sp.seed, extra[sp.name][0], extra[sp.name][1],
                                   str((runs_dir / sp.name).resolve()), frames, precision, extra[sp.name][2],
-                                  pure=False, key=f"ssf-run-{_safe(sp.name)}-{time.time_ns()}"): sp
+                                  sp.name in resume, pure=False,
+                                  priority=0 if priority is None else priority(sp.resolved, sp.seed),
+                                  key=f"ssf-run-{_safe(sp.name)}-{time.time_ns()}"): sp
                     for sp in todo}
             for fut in as_completed(futs):
                 sp = futs[fut]

@@ -556,3 +556,84 @@ def test_overlapping_initial_grains_are_refused():
     x = [[0.0, 0.0, 0.0], [0.95 * d, 0.0, 0.0]]
     b.add_grains(x)
     assert b.finalize(*_box(x, 2 * d)).n_grains == 2
+
+
+# ------------------------------------------------------------------ friction cap while a contact pulls
+
+def _impulse_reference(m_eff):
+    """Normal impulses of one unclamped spring-dashpot contact at approach speed V0: the exact
+    overlap delta(t) = V0/w exp(-b t) sin(w t) (b = eta / 2 m_eff) until it returns to zero,
+    force F = k delta + eta d(delta)/dt. Returns (int F dt, int |F| dt, int max(F, 0) dt) in N s."""
+    b = ETA / (2 * m_eff)
+    w = math.sqrt(K / m_eff - b * b)
+    t = np.linspace(0.0, math.pi / w, 400001)
+    e = np.exp(-b * t)
+    delta = V0 / w * e * np.sin(w * t)
+    ddelta = V0 / w * e * (w * np.cos(w * t) - b * np.sin(w * t))
+    f = K * delta + ETA * ddelta
+    return (np.trapezoid(f, t), np.trapezoid(np.abs(f), t), np.trapezoid(np.maximum(f, 0.0), t))
+
+
+@functools.lru_cache(maxsize=None)
+def sliding_impacts(cap):
+    """2D, no gravity, dt = default / 10: a grain sliding at V_T along a floor hits it at V0, and
+    a pair meets head-on at V0 while sliding past each other at +-V_T_PAIR; gamma |v_t| >> mu |F_n|
+    (Coulomb branch throughout). Returns the tangential impulse per unit mass (m/s) that friction
+    took from the wall grain and from one pair grain: for the pair, the velocity change of each
+    step projected on that step's contact tangent (the pair slides ~ 3 % of d past each other, so
+    the normal turns by about 2 degrees during the contact)."""
+    from ssf_taichi.engine import Simulation
+    mat = WHEAT.with_(friction_cap=cap)
+    dt = time_step_limits(mat)["dt_default"] / 10
+    d, r = mat.d_p, mat.radius
+    gap = V0 * dt * 3.3
+    # the pair, offset so that it is aligned at mid-contact (mean slip ~ 2 V_T_PAIR - 0.035 m/s):
+    # the overlap lost to sliding past each other stays < 1 % of the peak overlap
+    off = 2 * V_T_PAIR * gap / V0 + (2 * V_T_PAIR - 0.035) * contact_time(K, ETA, M / 2) / 2
+    x = np.array([[0.0, r + gap], [10 * d, 5 * d], [10 * d + d + gap, 5 * d + off]])
+    v = np.array([[V_T, -V0], [0.5 * V0, V_T_PAIR], [-0.5 * V0, -V_T_PAIR]])
+    b = ModelBuilder(2, mat, gravity=0.0)
+    b.add_grains(x, v=v)
+    b.add_wall(Plane((0.0, 0.0), (0.0, 1.0), name="floor"))
+    sim = Simulation(b.finalize(np.array([-0.02, -0.01]), np.array([0.1, 0.05])), dt=dt)
+    loss_pair = 0.0
+    v_old = sim.v.to_numpy()
+    for _ in range(int(1.3 * contact_time(K, ETA, M) / dt) + 10):
+        xa = sim.x.to_numpy()
+        sim.advance(1, check=False)
+        va = sim.v.to_numpy()
+        n = (xa[1] - xa[2]) / np.linalg.norm(xa[1] - xa[2])
+        loss_pair += (va[1] - v_old[1]) @ np.array([-n[1], n[0]])
+        v_old = va
+    assert va[0, 1] > 0 and va[1, 0] < 0          # both collisions are over (rebound)
+    return dict(wall=V_T - va[0, 0], pair=loss_pair)
+
+
+V_T = 1.0         # m/s, wall sliding speed: gamma_pw V_T = 3 N >> mu_pw |F_n| (< 0.03 N)
+V_T_PAIR = 0.06   # m/s, each pair grain: the relative slip falls from 0.12 to ~ 0.05 m/s, and
+                  # gamma_pp 0.05 m/s > mu_pp |F_n| (< 0.008 N): Coulomb branch throughout
+
+
+@pytest.mark.parametrize("cap", ["abs", "compressive"])
+def test_sliding_impact_friction_cap(cap):
+    """A sliding impact loses mu / m times the friction-capped normal impulse of tangential
+    speed: int |F_n| dt with the thesis' cap mu |F_n| ('abs'), int max(F_n, 0) dt with
+    'compressive' (within 1.5 %, from the exact overlap of the linear contact). Against the
+    textbook mu (1 + e) v_n (that is mu int F_n dt / m), 'abs' loses about 18 % (wall) and 28 %
+    (pair) more, 'compressive' half of that excess (docs/model.md section 1.3)."""
+    res = sliding_impacts(cap)
+    for kind, m_eff, mu in (("wall", M, WHEAT.mu_pw), ("pair", M / 2, WHEAT.mu_pp)):
+        i_net, i_abs, i_pos = _impulse_reference(m_eff)
+        assert i_net == pytest.approx(m_eff * V0 * (1 + restitution(K, ETA, m_eff)), rel=1e-6)
+        ref = mu * (i_abs if cap == "abs" else i_pos) / M
+        assert res[kind] == pytest.approx(ref, rel=0.015), (kind, res[kind], ref)
+        excess = res[kind] / (mu * i_net / M) - 1
+        if cap == "abs":
+            assert excess == pytest.approx({"wall": 0.18, "pair": 0.28}[kind], abs=0.03)
+        else:
+            assert excess == pytest.approx(0.5 * (i_abs / i_net - 1), rel=0.1)
+
+
+def test_friction_cap_is_checked():
+    with pytest.raises(SSFInputError, match="friction_cap"):
+        WHEAT.with_(friction_cap="positive")

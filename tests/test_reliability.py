@@ -431,3 +431,36 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
     assert set(a) == set(b) and any("bonds" in k for k in a)
     for k in a:
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_cache, monkeypatch):
+    """A sweep run stopped part-way (here a KeyboardInterrupt from its stop rule after 40
+    samples, checkpoints at every sample) is continued by the next `run_sweep` from its
+    checkpoint, not started afresh: the finished run says where it resumed, and its metrics
+    equal those of an uninterrupted run bit for bit."""
+    pytest.importorskip("distributed")
+    from ssf_taichi.sweep import run_one, run_sweep
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    scene = str(REPO / "tests" / "data" / "sweep_probe_scene.py")
+    seen = {"n": 0}
+
+    def stop(row):
+        seen["n"] += 1
+        if seen["n"] == 40:
+            raise KeyboardInterrupt
+        return False
+    ref = run_one(scene, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
+    assert ref["status"] == "completed"
+    out = tmp_path / "sw"
+    first = run_one(scene, {"k": "1"}, 0, None, 0.002, out / "runs" / "k=1_seed0",
+                    extra=dict(checkpoint_every_s=1e-9, stop_when=stop))
+    assert first["status"] == "interrupted" and seen["n"] == 40
+    res = run_sweep(scene, {"k": ["1"]}, duration_s=0.002, out_dir=out, workers=1, progress=False,
+                    log=lambda s: None)
+    assert res["runs"][0]["status"] == "completed" and res["skipped"] == 0
+    run = out / "runs" / "k=1_seed0"
+    s = json.loads((run / "summary.json").read_text())
+    assert len(s["resumed"]) == 1 and s["resumed"][0]["from_step"] > 0
+    assert not (out / "runs" / "k=1_seed0.previous").exists()     # not moved aside and rerun
+    assert (run / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
+    assert "resuming from" in (run / "log.txt").read_text()
