@@ -23,6 +23,7 @@ from ssf_taichi.errors import SSFInputError
 from ssf_taichi.io.render import View
 from ssf_taichi.material import WHEAT
 from ssf_taichi.scene import Param, Setup
+from ssf_taichi.trajectory import TrajectoryRecorder
 
 NAME = "drum2d"
 DESCRIPTION = "2D rotating drum (ch. 2): fill level, scale, rpm and baffle studies."
@@ -39,6 +40,8 @@ PARAMS = [
     Param("friction_cap", "abs", "-", "Coulomb cap of Eq. 2.4: mu |F_n| (abs, thesis) or mu max(F_n, 0) "
           "(compressive: no friction while the dashpot pulls; docs/model.md section 1.3)",
           choices=("abs", "compressive")),
+    Param("store_trajectory", 0.0, "s", "store positions every so many s in trajectory.h5 (0 = off), "
+          "for post-processing (entropy on other cells)", lo=0.0, hi=1e4),
     Param("stiffness_scale", 1.0, "-", "k_n multiplier; eta_n scales with its square root so the "
           "restitution stays the same, and the default dt follows t_n ~ 1/sqrt(k_n)", lo=1e-3, hi=1e6),
 ]
@@ -70,6 +73,8 @@ def build(p, ctx):
     b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
                              seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None)
+    if p["store_trajectory"]:
+        b.add_module(TrajectoryRecorder(p["store_trajectory"]))
     model = b.finalize(lo, hi)
     n = model.n_grains
     bed_area = n * math.pi * mat.d_p ** 2 / 4 / PACKING_2D    # for the entropy cells (section 3.2)

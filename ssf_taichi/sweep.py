@@ -18,8 +18,9 @@ Contract
       at a time, whatever its thread count). Where: a dask LocalCluster of `workers` processes
       (default: the CPU cores), or, given `scheduler` (an address such as tcp://host:8786), the
       workers of that running scheduler (they must import ssf_taichi and see out_dir).
-      A run whose summary.json says `completed` with the same parameters, seed and run length is
-      not run again (its row is read back: `skipped`); a run that stopped before its end (killed
+      A run whose summary.json says `completed` with the same parameters (a parameter the scene
+      gained since counts as the same when the sweep leaves it at its default), seed and run
+      length is not run again (its row is read back: `skipped`); a run that stopped before its end (killed
       or interrupted) and left a checkpoint.npz of the same parameters and seed goes on from it
       (`run_scene(resume=True)`; runs write a checkpoint every 300 s of wall time by default);
       any other run (failed, missing, or stale) is run afresh, an earlier folder moved aside to
@@ -75,6 +76,14 @@ class RunSpec:
     params: dict           # fixed + swept overrides (text values), what run_scene receives
     seed: int
     resolved: dict = field(default_factory=dict, compare=False)   # typed, JSON-able
+    defaults: dict = field(default_factory=dict, compare=False)   # the scene's defaults, JSON-able
+
+    def same_parameters(self, old: dict) -> bool:
+        """Whether a run folder's parameters (its summary.json) are this spec's; a parameter the
+        scene gained since that run counts as equal when this spec leaves it at its default."""
+        old = _jsonable(old or {})
+        keys = set(old) | set(self.resolved)
+        return all(old.get(k, self.defaults.get(k)) == self.resolved.get(k, self.defaults.get(k)) for k in keys)
 
 
 def parse_grid(items) -> dict:
@@ -111,6 +120,7 @@ def plan(scene_name: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
     if clash:
         raise SSFInputError(f"parameter(s) {', '.join(clash)} both swept (--grid) and fixed (--set)")
     keys = list(grid)
+    defaults = _jsonable({p.name: p.default for p in scene.PARAMS})
     specs = []
     for combo in itertools.product(*(grid[k] for k in keys)):
         swept = dict(zip(keys, combo))
@@ -118,7 +128,7 @@ def plan(scene_name: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
         resolved = _jsonable(resolve_params(scene, params))   # raises SSFInputError naming the key
         for seed in range(int(first_seed), int(first_seed) + int(seeds)):
             name = "_".join([f"{k}={_safe(v)}" for k, v in swept.items()] + [f"seed{seed}"])
-            specs.append(RunSpec(name, swept, params, seed, resolved))
+            specs.append(RunSpec(name, swept, params, seed, resolved, defaults))
     return specs
 
 
@@ -242,7 +252,7 @@ def _finished(folder: Path, spec: RunSpec, rotations, duration_s) -> dict | None
     if row["status"] != "completed":
         return None
     chk = row.get("summary_check", {})
-    if chk.get("seed") != spec.seed or _jsonable(chk.get("parameters") or {}) != spec.resolved:
+    if chk.get("seed") != spec.seed or not spec.same_parameters(chk.get("parameters")):
         return None
     s = json.loads((folder / "summary.json").read_text())
     if duration_s is not None and not math.isclose(s.get("duration_s") or -1.0, duration_s, rel_tol=1e-9):
@@ -261,7 +271,7 @@ def _resumable(folder: Path, spec: RunSpec) -> bool:
     if row["status"] not in ("running", "interrupted"):
         return False
     chk = row.get("summary_check", {})
-    return chk.get("seed") == spec.seed and _jsonable(chk.get("parameters") or {}) == spec.resolved
+    return chk.get("seed") == spec.seed and spec.same_parameters(chk.get("parameters"))
 
 
 def default_out_dir(scene: str, grid, fixed, seeds, rotations, duration_s) -> Path:

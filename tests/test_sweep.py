@@ -100,3 +100,14 @@ def test_held_above_stop_rule():
     fired = [k for k, s in enumerate(S) if stop(dict(rotations=0.01 * k, entropy=s, time_s=k))]
     assert fired[0] == 21 + 25          # held from sample 21 (after the dip) for 0.25 rotation
     assert not HeldAbove()(dict(rotations=0.0, entropy=""))   # a row without the metric
+
+
+def test_a_parameter_added_since_a_run_counts_at_its_default():
+    """A finished run's summary written before the scene gained parameter `n` still matches a
+    spec that leaves `n` at its default (6), not one that sets it."""
+    spec, = plan(SCENE, {"k": ["1"]})
+    old = {k: v for k, v in spec.resolved.items() if k != "n"}
+    assert spec.same_parameters(old) and spec.same_parameters(spec.resolved)
+    assert not spec.same_parameters({**old, "k": 2})
+    other, = plan(SCENE, {"k": ["1"]}, fixed={"n": "7"})
+    assert not other.same_parameters(old)

@@ -96,6 +96,9 @@ FIRST_TESTS = {
     "ssf_taichi/twophase/params.py": ("tests/test_twophase.py",),
     "ssf_taichi/twophase/module.py": ("tests/test_twophase.py",),
     "ssf_taichi/twophase/darcy.py": ("tests/test_darcy.py",),
+    "ssf_taichi/analysis/surface.py": ("tests/test_surface.py",),
+    "ssf_taichi/analysis/moisture.py": ("tests/test_moisture_metrics.py",),
+    "ssf_taichi/modules/sampling.py": ("tests/test_moisture_metrics.py", "tests/test_water.py"),
 }
 DEFAULT_TIMEOUT_S = 900
 #: top-level entries of the repository that are not copied
@@ -122,6 +125,7 @@ BO, AG, SB = "ssf_taichi/modules/bonds.py", "ssf_taichi/analysis/aggregates.py",
 MX, PE = "ssf_taichi/mixer.py", "ssf_taichi/analysis/pept.py"
 TP, DA = "ssf_taichi/twophase/solver.py", "ssf_taichi/twophase/darcy.py"
 TG, TPA, TM = "ssf_taichi/twophase/grid.py", "ssf_taichi/twophase/params.py", "ssf_taichi/twophase/module.py"
+SU, MO2, SA = "ssf_taichi/analysis/surface.py", "ssf_taichi/analysis/moisture.py", "ssf_taichi/modules/sampling.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -156,6 +160,15 @@ MUTANTS: tuple[Mutant, ...] = (
       "f_coul = mu * f_n",
       "Coulomb cap mu F_n without |.|: for a tensile (negative) unclamped F_n the cap is negative, "
       "the Coulomb branch is selected and the friction force points along the slip"),
+    M("forces.friction_cap_compressive_ignored", F,
+      "f_cap = ti.max(fn, 0.0)",
+      "f_cap = fn + 0.0",
+      "friction_cap='compressive' caps friction at mu |F_n| like the thesis' law: friction still "
+      "acts while the contact pulls; differs for every contact with a tensile normal force"),
+    M("forces.friction_cap_choice_inverted", F,
+      'if ti.static(self.mat.friction_cap == "compressive"):',
+      'if ti.static(self.mat.friction_cap != "compressive"):',
+      "the compressive cap is applied to the thesis' default ('abs') and not to 'compressive'"),
     M("contact.friction_mu_gamma_swapped", C,
       "f_visc = gamma * speed\n        f_coul = mu * ti.abs(f_n)",
       "f_visc = mu * speed\n        f_coul = gamma * ti.abs(f_n)",
@@ -735,6 +748,37 @@ MUTANTS: tuple[Mutant, ...] = (
       "swap = (dP < 0) | ((dP == 0) & (kf[fa] == HEADSPACE))",
       "swap = (dP > 0) | ((dP == 0) & (kf[fa] == HEADSPACE))",
       "faces oriented uphill: the gas runs from low to high pressure"),
+    # ---------------------------------------------------------------- read-outs of ch. 2 and ch. 5
+    M("surface.sense_of_rotation_ignored", SU,
+      "* (1.0 if omega_sign >= 0 else -1.0)",
+      "* (1.0 if omega_sign >= 0 else 1.0)",
+      "the surface angle of a drum turning clockwise keeps the sign of the lab-frame slope (a "
+      "rolling bed reads negative)"),
+    M("surface.gap_rule_dropped", SU,
+      "heights.append(tb[jumps[0]] if len(jumps) else tb[-1])",
+      "heights.append(tb[-1])",
+      "grains in flight or on a baffle count as the free surface"),
+    M("surface.slope_not_atan", SU,
+      "math.degrees(math.atan(slope))",
+      "math.degrees(slope)",
+      "the slope read as an angle in radians (37 deg reads 43)"),
+    M("moisture.gradient_signed", MO2,
+      "np.max(np.abs(m - mean)) / mean",
+      "np.max(m - mean) / mean",
+      "a slice drier than the bed mean is no gradient"),
+    M("moisture.scatter_over_n", MO2,
+      "np.max(2.0 * sd / np.sqrt(n)) / mean",
+      "np.max(2.0 * sd / n) / mean",
+      "the standard error of a slice mean divided by n instead of sqrt(n)"),
+    M("moisture.gone_not_reset", MO2,
+      "        else:\n            gone = None",
+      "        else:\n            pass",
+      "a gradient that comes back after a flat snapshot still counts as gone from the first one"),
+    M("sampling.sd_is_variance", SA,
+      'out["sd"][b] = vb[sel].std()',
+      'out["sd"][b] = vb[sel].var()',
+      "the slice spread reported as a variance"),
+
 )
 
 

@@ -3,7 +3,7 @@
 Pure numpy/scipy (no taichi import), so analysis runs and is tested without a device. Inputs are
 host arrays copied out of the simulation state (positions in m, colour tags 0/1); nothing here
 writes back. Modules: :mod:`.entropy` (Eq. 2.5/2.6, 3.11, 4.7), :mod:`.drum` (ch. 2 Appendix,
-Eq. A1-A4, Froude number), :mod:`.surface` (dynamic surface angle of a 2D bed), :mod:`.axial` (ch. 3, Eq. 3.10 and its extrapolation).
+Eq. A1-A4, Froude number), :mod:`.surface` (dynamic surface angle of a 2D bed), :mod:`.moisture` (moisture gradients, ch. 5), :mod:`.axial` (ch. 3, Eq. 3.10 and its extrapolation).
 """
 
 from .axial import (
@@ -16,6 +16,7 @@ from .axial import (
 )
 from .drum import bed_height, fill_angle, froude, top_area_volume_ratio
 from .entropy import entropy_3d_slices, entropy_cell_size_2d, entropy_of_mixing, mixing_time
+from .moisture import gradient_gone_time, gradient_index, sampling_scatter, slope_ratio
 from .surface import surface_angle, surface_points
 
 __all__ = [
@@ -34,5 +35,9 @@ __all__ = [
     "rotations_to_mixed",
     "DEFAULT_N_SLICES",
     "surface_angle",
+    "gradient_index",
+    "sampling_scatter",
+    "gradient_gone_time",
+    "slope_ratio",
     "surface_points",
 ]

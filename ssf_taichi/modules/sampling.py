@@ -8,7 +8,7 @@ Contract:
       normal of a drum bed's free surface (the chord is perpendicular to it in 2D).
   `depth_profile(x, values, radius_drum, n_bins, half_width, center, grain_radius)` -> dict
       depth_m (n_bins,) bin centres measured from the free surface inwards, along the bed axis,
-      mean (n_bins,) of values, count (n_bins,): grains within `half_width` (m) of the axis line,
+      mean (n_bins,) of values, sd (n_bins,) their standard deviation (ddof 0), count (n_bins,): grains within `half_width` (m) of the axis line,
       binned in n_bins equal slices from the free surface to the wall (the thesis' four or five
       equidistant samples perpendicular to the bed surface, Fig. 5.2). Empty bins give NaN.
 """
@@ -53,7 +53,7 @@ def depth_profile(x, values, radius_drum: float, n_bins: int, half_width: float,
     s = r @ e                                   # distance along the bed axis from the centre
     lat = np.linalg.norm(r - np.outer(s, e), axis=1)
     band = lat <= half_width
-    out = dict(depth_m=np.full(n_bins, np.nan), mean=np.full(n_bins, np.nan),
+    out = dict(depth_m=np.full(n_bins, np.nan), mean=np.full(n_bins, np.nan), sd=np.full(n_bins, np.nan),
                count=np.zeros(n_bins, int), axis=e)
     if not band.any():
         return out
@@ -66,5 +66,6 @@ def depth_profile(x, values, radius_drum: float, n_bins: int, half_width: float,
         out["count"][b] = int(sel.sum())
         if sel.any():
             out["mean"][b] = vb[sel].mean()
+            out["sd"][b] = vb[sel].std()
     out["depth_m"] = 0.5 * (edges[:-1] + edges[1:]) - s0
     return out

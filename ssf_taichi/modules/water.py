@@ -275,7 +275,8 @@ class WaterModule(SteppedModule):
         r = float(sim.radius.to_numpy()[:self.n].mean())
         prof = depth_profile(x, (va + vf) / UL, pp.radius_m, pp.n_depths, pp.half_width_m, pp.center, r)
         return dict(depth_m=prof["depth_m"].tolist(), total_uL=prof["mean"].tolist(),
-                    count=prof["count"].tolist(), time_s=self.t_int)
+                    sd_uL=prof["sd"].tolist(), count=prof["count"].tolist(), time_s=self.t_int,
+                    bed_mean_uL=float((va + vf).mean() / UL))
 
     def totals(self) -> dict:
         va, vf = self.volumes()
