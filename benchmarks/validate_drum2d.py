@@ -39,19 +39,24 @@ from pathlib import Path
 import numpy as np
 
 #: study -> (swept scene parameter, [(label, value, thesis mixing rotations)], fixed parameters)
+#: the two cases that disagreed with the thesis at 5 rpm store their positions every 0.01 rotation
+#: (trajectory.h5) so that the reasons can be studied without rerunning them (entropy on other
+#: cells, grains near the baffles): see benchmarks/drum2d_discrepancies.py
+TRAJ = {"store_trajectory": "1.2"}
 STUDIES = {
-    "fill": ("fill", [("fill 0.33 (reference)", 0.33, 3.0), ("fill 0.2", 0.2, 1.5), ("fill 0.4", 0.4, 6.0)], {}),
+    "fill": ("fill", [("fill 0.33 (reference)", 0.33, 3.0), ("fill 0.2", 0.2, 1.5)], {}),
+    "fill04": ("fill", [("fill 0.4", 0.4, 6.0)], TRAJ),
     "scale": ("diameter", [("D 0.15 m", 0.15, 1.5)], {}),
-    "baffles": ("baffles", [("large baffles", "large", 1.5), ("small baffles", "small", 3.0)], {}),
+    "baffles": ("baffles", [("large baffles", "large", 1.5), ("small baffles", "small", 3.0)], TRAJ),
     "rpm": ("rpm", [("5 rpm", 5.0, 3.0), ("2 rpm", 2.0, 3.0), ("1 rpm", 1.0, 3.0)], {}),
     "friction": ("friction_cap", [("cap mu max(F_n, 0)", "compressive", 3.0)], {}),
     "large_rpm": ("rpm", [("D 1.0 m, 0.5 rpm", 0.5, None), ("D 1.0 m, 1 rpm", 1.0, None),
                           ("D 1.0 m, 2 rpm", 2.0, None)], {"diameter": "1.0"}),
     "large": ("diameter", [("D 1.0 m", 1.0, 10.0)], {}),
 }
-DEFAULT_STUDIES = ["fill", "scale", "baffles", "rpm", "friction"]
+DEFAULT_STUDIES = ["fill", "fill04", "scale", "baffles", "rpm", "friction"]
 #: the order in which a seed's cases run (cheap and central ones first)
-ORDER = ["fill", "scale", "baffles", "friction", "rpm", "large_rpm", "large"]
+ORDER = ["fill", "scale", "baffles", "fill04", "friction", "rpm", "large_rpm", "large"]
 REFERENCE = ("fill", 0.33)
 THESIS_ANGLE_NOTE = "thesis: simulated angle of repose below the experiment's (about 35 degrees)"
 
@@ -207,7 +212,7 @@ def report(a, out: Path) -> dict:
               f"{th:>7} {fmt_angle(agg):>12} {vs:>6} {agg['run_s_mean']:>7.0f}")
 
     main_rows = [("fill 0.2", "fill", "fill", 0.2, 1.5), ("fill 0.33", "fill", "fill", 0.33, 3.0),
-                 ("fill 0.4", "fill", "fill", 0.4, 6.0), ("D 0.15 m", "scale", "diameter", 0.15, 1.5),
+                 ("fill 0.4", "fill04", "fill", 0.4, 6.0), ("D 0.15 m", "scale", "diameter", 0.15, 1.5),
                  ("D 0.3 m (= fill 0.33)", "fill", "fill", 0.33, 3.0), ("D 1.0 m", "large", "diameter", 1.0, 10.0),
                  ("no baffles (= ref.)", "fill", "fill", 0.33, 3.0),
                  ("small baffles", "baffles", "baffles", "small", 3.0),

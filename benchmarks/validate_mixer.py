@@ -2,7 +2,8 @@
 
 Runs the helix_mixer cases (default 1-6) for --rotations blade rotations each (the thesis ran
 12), one `python -m ssf_taichi scene helix_mixer --set case=K` process per case (--jobs at a
-time; --resume reuses finished runs), and prints per case: entropy after each rotation (Eq. 4.7,
+time; --resume reuses finished runs and continues killed or interrupted ones from their
+checkpoints, so the 12-rotation runs can span several sessions), and prints per case: entropy after each rotation (Eq. 4.7,
 cubic cells of 2 d_p), mean speed of the bed and of the top region (mm/s), the tracers' dominant
 z period against the blade period, and the run time; then the thesis statements that the runs
 can check:
@@ -38,11 +39,17 @@ def run_case(case, a, out: Path, extra=()):
     summ = d / "summary.json"
     if a.resume and summ.exists() and json.loads(summ.read_text()).get("status") == "completed":
         return tag, json.loads(summ.read_text())
-    cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--set", f"case={case}",
-           "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress", "--frames", str(a.frames)]
-    for kv in list(a.set) + list(extra):
-        cmd += ["--set", kv]
-    with open(out / f"{tag}.log", "w") as log:
+    prev = json.loads(summ.read_text()).get("status") if summ.exists() else None
+    if a.resume and prev in ("running", "interrupted") and (d / "checkpoint.npz").exists():
+        # killed (status still 'running') or interrupted: go on from its checkpoint
+        cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--resume", str(d), "--no-progress"]
+    else:
+        cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--set", f"case={case}",
+               "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress",
+               "--frames", str(a.frames)]
+        for kv in list(a.set) + list(extra):
+            cmd += ["--set", kv]
+    with open(out / f"{tag}.log", "a") as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
     return tag, (json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"})
 
