@@ -1,0 +1,91 @@
+"""Validation of the 3D drum at the thesis' size against chapter 3 (Table 3.I). Not a test.
+
+The thesis' drum (D 0.3 m, L 0.2 m, 36000 grains, 2 rpm): axial mixing of two axial halves
+without baffles, with four straight baffles (grain rotation on, as in the thesis) and with four
+curved baffles (axis inclined 20 degrees), plus radial mixing of two horizontal layers with
+curved baffles. Each run turns --rotations rotations (thesis 5 and 7; at least 3.5); reported:
+the dispersion coefficient D fitted to the axial profiles (Eq. 3.10, 9 terms; docs/model.md
+section 4) against Table 3.I (simulation / experiment: 4e-5 / 7e-5 m^2/rev without baffles,
+1.6e-4 / 5e-4 with straight baffles), the rotations to S = 0.9 extrapolated by Eq. 3.10 (thesis
+122 / 28), the mean radial entropy and, for curved baffles, the rotations to S = 0.9 of the
+slice entropy (thesis: about 3). Each case's axial profiles are plotted as Fig. 3.6 in its run
+folder (plots/axial_profiles.png). The runs are one sweep (resumable: a killed or interrupted
+run continues from its checkpoint, so the ~1 h per rotation per run can span sessions).
+
+    python benchmarks/validate_drum3d.py --rotations 5 --workers 2
+    python benchmarks/validate_drum3d.py --report
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+#: case -> (fixed scene parameters, thesis D simulation / experiment (m^2/rev), thesis N to S = 0.9)
+CASES = {
+    "none": ({"baffles": "none", "colouring": "halves"}, (4e-5, 7e-5), (122, 64)),
+    "straight": ({"baffles": "straight", "colouring": "halves"}, (1.6e-4, 5e-4), (28, 9)),
+    "curved": ({"baffles": "curved", "colouring": "halves"}, (None, None), (3, "3-4")),
+    "curved_radial": ({"baffles": "curved", "colouring": "layers"}, (None, None), (None, None)),
+}
+
+
+def run(a, out: Path):
+    from ssf_taichi.sweep import run_sweep
+    for name in a.cases:
+        fixed, _d, _n = CASES[name]
+        run_sweep("drum3d", {"baffles": [fixed["baffles"]]}, fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"]},
+                  seeds=1, rotations=a.rotations, out_dir=out / name, workers=a.workers, frames=a.frames,
+                  progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
+                  options=lambda p: dict(checkpoint_every_s=300.0))
+
+
+def report(a, out: Path):
+    print(f"{'case':<14} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
+          f"{'thesis':>9} {'radial S':>9} {'run h':>6}")
+    rows = []
+    for name in a.cases:
+        fixed, d_th, n_th = CASES[name]
+        runs = sorted((out / name / "runs").glob("baffles=*_seed*"))
+        runs = [r for r in runs if not r.name.endswith(".previous")]
+        if not runs:
+            print(f"{name:<14} (not run)")
+            continue
+        s = json.loads((runs[0] / "summary.json").read_text())
+        rs = s.get("results", {})
+        rot = s.get("simulated_time_s", 0.0) * a.rpm / 60
+        D = rs.get("dispersion_m2_per_rev")
+        n = rs.get("rotations_to_axial_mixed")
+        th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
+        row = dict(case=name, status=s.get("status"), rotations=rot, D=D, N=n, radial_entropy=rs.get("final_entropy"),
+                   mixing_rotations=rs.get("mixing_time_rotations"), run_h=(s.get("total_time_s") or 0) / 3600)
+        rows.append(row)
+        def f(v, spec):
+            return "-" if v is None else format(v, spec)
+        print(f"{name:<14} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
+              f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')})")
+    (out / "table.json").parent.mkdir(parents=True, exist_ok=True)
+    (out / "table.json").write_text(json.dumps(rows, indent=2, default=float))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
+    ap.add_argument("--rotations", type=float, default=5.0)
+    ap.add_argument("--rpm", type=float, default=2.0)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--out", default="outputs/validate_drum3d")
+    ap.add_argument("--report", action="store_true")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    t0 = time.perf_counter()
+    if not a.report:
+        run(a, out)
+    report(a, out)
+    print(f"total {time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
