@@ -54,6 +54,12 @@ def dem(out: Path, fill: float, log=print) -> Path:
         s = json.loads((d / "summary.json").read_text())
     if s.get("status") == "completed" and traj.exists():
         return traj
+    while s.get("status") == "running" and time.time() - (d / "metrics.csv").stat().st_mtime < 120:
+        log(f"DEM fill {fill:g} is running in another process (metrics written < 2 min ago): waiting")
+        time.sleep(60)        # (a killed run stops writing; then it is continued below)
+        s = json.loads((d / "summary.json").read_text())
+    if s.get("status") == "completed" and traj.exists():
+        return traj
     t0 = time.perf_counter()
     if s.get("status") in ("running", "interrupted") and (d / "checkpoint.npz").exists():
         run_scene("spray2d", {}, out_dir=d, resume=True, progress=False, log=log)
