@@ -6,8 +6,10 @@ The thesis gives V_abs0 and k_abs only as the intercept and slope of a trend lin
 (D 0.3 m, fill 0.33, 1 rpm, 1.95 mL/s scaled to the 2D bed; docs/model.md section 6.6):
   (a) spray 80 s, then mix: "after four rotations (or 240 s) the local moisture concentrations
       were about equal to the average" while the profile at 180 s still shows the gradient
-      (Fig. 5.9): the gradient must be gone (gradient index <= sampling scatter,
-      ssf_taichi.analysis.moisture) at a time t_gone in (180, 240] s;
+      (Fig. 5.9; the thesis sampled at 80, 180, 240 and 480 s): at those snapshots the gradient
+      index G (ssf_taichi.analysis.moisture) exceeds the sampling scatter s at 180 s and is
+      within it at 240 s and 480 s. (t_gone, the first time from which G <= s at every 10 s
+      snapshot, is reported beside it: with ~50 grains per sampled slice it is noisy);
   (b) spray 160 s continuously: "the absorbed volume levelled off, whereas the free water volume
       continued to increase" (Fig. 5.10): the slope of the bed's absorbed volume over 120-160 s
       at most LEVEL x its slope over 0-40 s, and free water rising over 120-160 s at more than
@@ -20,7 +22,7 @@ feasible cell nearest (in log distance) to our earlier reading of Fig. 5.7 (2 uL
 its uncertainty the range of the feasible set. Then the prediction: fill 0.4 (1364 grains,
 2.54 mL/s scaled) spray 80 s then mix, with the calibrated values and with the corners of the
 feasible set; the thesis saw the gradient gone after about 8 rotations (480 s), still there at
-300 s (Fig. 5.12).
+300 s (Fig. 5.12): "as thesis" = G > s at 300 s and G <= s at 480 s.
 
     python benchmarks/calibrate_water.py                    # DEM (~20 min each fill), grid, prediction
     python benchmarks/calibrate_water.py --report           # tables and figures from finished runs
@@ -36,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-V_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 4.0)           # uL
-K_GRID = (0.0005, 0.001, 0.002, 0.004, 0.008)       # uL/s
+V_GRID = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)   # uL
+K_GRID = (0.00025, 0.0005, 0.001, 0.002, 0.004, 0.008)   # uL/s
 PRIOR = (2.0, 0.002)                                # our reading of Fig. 5.7 (docs/model.md 6.1)
 LEVEL = 0.25                                        # (b): late / early slope of the absorbed volume
 MIX_TIMES = tuple(range(80, 481, 10))               # profile snapshots of the spray-then-mix runs, s
@@ -107,6 +109,7 @@ def mix_numbers(s: dict) -> dict:
     sc = {t: sampling_scatter(p) for t, p in prof.items()}
     return dict(t_gone=gradient_gone_time(prof, after=80.0), G80=g.get(80.0), G180=g.get(180.0),
                 G240=g.get(240.0), G300=g.get(300.0), G480=g.get(480.0), s240=sc.get(240.0), s180=sc.get(180.0),
+                s480=sc.get(480.0), s300=sc.get(300.0),
                 profiles=prof)
 
 
@@ -120,26 +123,29 @@ def spray_numbers(m, fill: float) -> dict:
 
 
 def feasible(mx: dict, sp: dict) -> bool:
-    return (mx["t_gone"] is not None and 180.0 < mx["t_gone"] <= 240.0 and sp["level"] <= LEVEL
-            and sp["free_rate"] > 0.5)
+    """Statements (a) at the thesis' sampling times and (b)."""
+    a = mx["G180"] > mx["s180"] and mx["G240"] <= mx["s240"] and mx["G480"] <= mx["s480"]
+    return bool(a and sp["level"] <= LEVEL and sp["free_rate"] > 0.5)
 
 
 def report(out: Path, fig_dir: Path | None) -> dict:
     mix = _runs(out, "mix_fill0.33")
     cont = _runs(out, "continuous_fill0.33")
     rows = []
-    print(f"\nfill 0.33 grid: t_gone (s) = gradient gone (G <= sampling scatter from then on); G(180), G(240); "
+    print(f"\nfill 0.33 grid: G(t) gradient index and s(t) sampling scatter at the thesis' times; t_gone (s) = G <= s "
+          f"at every 10 s snapshot from then on; "
           f"level = absorbed slope 120-160 s / 0-40 s (continuous); free = free-water slope 120-160 s / spray rate")
-    print(f"{'V_abs0 uL':>9} {'k_abs uL/s':>10} {'t_gone':>7} {'G180':>6} {'G240':>6} {'s240':>6} {'level':>6} "
-          f"{'free':>6} {'fit':>4}")
+    print(f"{'V_abs0 uL':>9} {'k_abs uL/s':>10} {'t_gone':>7} {'G180':>6} {'s180':>6} {'G240':>6} {'s240':>6} "
+          f"{'G480':>6} {'s480':>6} {'level':>6} {'free':>6} {'fit':>4}")
     for key in sorted(set(mix) & set(cont)):
         mx, sp = mix_numbers(mix[key][0]), spray_numbers(cont[key][1], 0.33)
         ok = feasible(mx, sp)
         rows.append(dict(V_abs0_uL=key[0], k_abs_uL_s=key[1], feasible=ok,
                          **{k: v for k, v in mx.items() if k != "profiles"}, **sp))
         tg = f"{mx['t_gone']:.0f}" if mx["t_gone"] is not None else ">480"
-        print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {mx['G180']:>6.3f} {mx['G240']:>6.3f} {mx['s240']:>6.3f} "
-              f"{sp['level']:>6.3f} {sp['free_rate']:>6.2f} {'yes' if ok else '':>4}")
+        print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {mx['G180']:>6.3f} {mx['s180']:>6.3f} {mx['G240']:>6.3f} "
+              f"{mx['s240']:>6.3f} {mx['G480']:>6.3f} {mx['s480']:>6.3f} {sp['level']:>6.3f} {sp['free_rate']:>6.2f} "
+              f"{'yes' if ok else '':>4}")
     fit = [r for r in rows if r["feasible"]]
     result = dict(grid=rows, level_limit=LEVEL, prior=PRIOR)
     if fit:
@@ -157,7 +163,8 @@ def report(out: Path, fig_dir: Path | None) -> dict:
     pred = _runs(out, "predict_fill0.4")
     if pred:
         print("\nprediction, fill 0.4 (spray 80 s, mix to 480 s; thesis: gradient gone after ~480 s, there at 300 s)")
-        print(f"{'V_abs0 uL':>9} {'k_abs uL/s':>10} {'t_gone':>7} {'G150':>6} {'G300':>6} {'G480':>6}")
+        print(f"{'V_abs0 uL':>9} {'k_abs uL/s':>10} {'t_gone':>7} {'G150':>6} {'G300':>6} {'s300':>6} {'G480':>6} "
+              f"{'s480':>6} {'as thesis':>9}")
         result["prediction"] = []
         for key, (s, _m) in sorted(pred.items()):
             mx = mix_numbers(s)
@@ -165,9 +172,12 @@ def report(out: Path, fig_dir: Path | None) -> dict:
             from ssf_taichi.analysis import gradient_index
             G150 = gradient_index(g150) if g150 else float("nan")
             tg = f"{mx['t_gone']:.0f}" if mx["t_gone"] is not None else ">480"
-            print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {G150:>6.3f} {mx['G300']:>6.3f} {mx['G480']:>6.3f}")
+            like = bool(mx["G300"] > mx["s300"] and mx["G480"] <= mx["s480"])
+            print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {G150:>6.3f} {mx['G300']:>6.3f} {mx['s300']:>6.3f} "
+                  f"{mx['G480']:>6.3f} {mx['s480']:>6.3f} {'yes' if like else 'no':>9}")
             result["prediction"].append(dict(V_abs0_uL=key[0], k_abs_uL_s=key[1], t_gone=mx["t_gone"],
-                                             G150=G150, G300=mx["G300"], G480=mx["G480"]))
+                                             G150=G150, G300=mx["G300"], s300=mx["s300"], G480=mx["G480"],
+                                             s480=mx["s480"], as_thesis=like))
     if fig_dir is not None and rows:
         figures(out, rows, result, mix, pred, fig_dir)
     (out / "calibration.json").write_text(json.dumps(result, indent=2, default=float))
