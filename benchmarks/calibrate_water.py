@@ -46,10 +46,15 @@ MIX_TIMES = tuple(range(80, 481, 10))               # profile snapshots of the s
 SPRAY_RATE_MLS = {0.33: 1.95 * 1137 / 86051, 0.4: 2.54 * 1364 / 102985}
 
 
-def dem(out: Path, fill: float, log=print) -> Path:
+def sfx(seed: int) -> str:
+    """Folder suffix of a seed's runs (none for seed 0)."""
+    return f"_seed{seed}" if seed else ""
+
+
+def dem(out: Path, fill: float, log=print, seed: int = 0) -> Path:
     """The stored trajectory of one spray_mix DEM run (run, or continued, if missing)."""
     from ssf_taichi.run import run_scene
-    d = out / f"dem_fill{fill:g}"
+    d = out / f"dem_fill{fill:g}{sfx(seed)}"
     traj = d / "trajectory.h5"
     s = {}
     if (d / "summary.json").exists():
@@ -68,7 +73,7 @@ def dem(out: Path, fill: float, log=print) -> Path:
     else:
         run_scene("spray2d", {"protocol": "spray_mix", "fill": str(fill), "store_trajectory": "1"},
                   duration_s=480.0, out_dir=d, frames=10, movie="none", progress=False, log=log,
-                  overwrite=True)
+                  overwrite=True, seed=seed)
     log(f"DEM fill {fill:g}: {time.perf_counter() - t0:.0f} s")
     return traj
 
@@ -128,26 +133,42 @@ def feasible(mx: dict, sp: dict) -> bool:
     return bool(a and sp["level"] <= LEVEL and sp["free_rate"] > 0.5)
 
 
-def report(out: Path, fig_dir: Path | None) -> dict:
-    mix = _runs(out, "mix_fill0.33")
-    cont = _runs(out, "continuous_fill0.33")
+def grid_rows(out: Path, seed: int = 0) -> tuple:
+    mix = _runs(out, f"mix_fill0.33{sfx(seed)}")
+    cont = _runs(out, f"continuous_fill0.33{sfx(seed)}")
     rows = []
-    print(f"\nfill 0.33 grid: G(t) gradient index and s(t) sampling scatter at the thesis' times; t_gone (s) = G <= s "
-          f"at every 10 s snapshot from then on; "
+    for key in sorted(set(mix) & set(cont)):
+        mx, sp = mix_numbers(mix[key][0]), spray_numbers(cont[key][1], 0.33)
+        rows.append(dict(V_abs0_uL=key[0], k_abs_uL_s=key[1], feasible=feasible(mx, sp), seed=seed,
+                         **{k: v for k, v in mx.items() if k != "profiles"}, **sp))
+    return rows, mix
+
+
+def report(out: Path, fig_dir: Path | None, seeds=(0,)) -> dict:
+    rows, mix = grid_rows(out, 0)
+    print(f"\nfill 0.33 grid (DEM seed 0): G(t) gradient index and s(t) sampling scatter at the thesis' times; "
+          f"t_gone (s) = G <= s at every 10 s snapshot from then on; "
           f"level = absorbed slope 120-160 s / 0-40 s (continuous); free = free-water slope 120-160 s / spray rate")
     print(f"{'V_abs0 uL':>9} {'k_abs uL/s':>10} {'t_gone':>7} {'G180':>6} {'s180':>6} {'G240':>6} {'s240':>6} "
           f"{'G480':>6} {'s480':>6} {'level':>6} {'free':>6} {'fit':>4}")
-    for key in sorted(set(mix) & set(cont)):
-        mx, sp = mix_numbers(mix[key][0]), spray_numbers(cont[key][1], 0.33)
-        ok = feasible(mx, sp)
-        rows.append(dict(V_abs0_uL=key[0], k_abs_uL_s=key[1], feasible=ok,
-                         **{k: v for k, v in mx.items() if k != "profiles"}, **sp))
-        tg = f"{mx['t_gone']:.0f}" if mx["t_gone"] is not None else ">480"
-        print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {mx['G180']:>6.3f} {mx['s180']:>6.3f} {mx['G240']:>6.3f} "
-              f"{mx['s240']:>6.3f} {mx['G480']:>6.3f} {mx['s480']:>6.3f} {sp['level']:>6.3f} {sp['free_rate']:>6.2f} "
-              f"{'yes' if ok else '':>4}")
-    fit = [r for r in rows if r["feasible"]]
-    result = dict(grid=rows, level_limit=LEVEL, prior=PRIOR)
+    for r in rows:
+        tg = f"{r['t_gone']:.0f}" if r["t_gone"] is not None else ">480"
+        print(f"{r['V_abs0_uL']:>9g} {r['k_abs_uL_s']:>10g} {tg:>7} {r['G180']:>6.3f} {r['s180']:>6.3f} "
+              f"{r['G240']:>6.3f} {r['s240']:>6.3f} {r['G480']:>6.3f} {r['s480']:>6.3f} {r['level']:>6.3f} "
+              f"{r['free_rate']:>6.2f} {'yes' if r['feasible'] else '':>4}")
+    per_seed = {0: {(r["V_abs0_uL"], r["k_abs_uL_s"]) for r in rows if r["feasible"]}}
+    for sd in seeds:
+        if sd == 0:
+            continue
+        rs, _m = grid_rows(out, sd)
+        if rs:
+            per_seed[sd] = {(r["V_abs0_uL"], r["k_abs_uL_s"]) for r in rs if r["feasible"]}
+            print(f"DEM seed {sd}: {len(per_seed[sd])} of {len(rs)} cells meet both statements: "
+                  f"{sorted(per_seed[sd])}")
+    robust = set.intersection(*per_seed.values()) if per_seed else set()
+    fit = [r for r in rows if (r["V_abs0_uL"], r["k_abs_uL_s"]) in robust]
+    result = dict(grid=rows, level_limit=LEVEL, prior=PRIOR, seeds=sorted(per_seed),
+                  feasible_per_seed={str(k): sorted(v) for k, v in per_seed.items()})
     if fit:
         best = min(fit, key=lambda r: math.hypot(math.log(r["V_abs0_uL"] / PRIOR[0]),
                                                  math.log(r["k_abs_uL_s"] / PRIOR[1])))
@@ -155,11 +176,12 @@ def report(out: Path, fig_dir: Path | None) -> dict:
                       feasible_V_abs0_uL=[min(r["V_abs0_uL"] for r in fit), max(r["V_abs0_uL"] for r in fit)],
                       feasible_k_abs_uL_s=[min(r["k_abs_uL_s"] for r in fit), max(r["k_abs_uL_s"] for r in fit)],
                       feasible_cells=len(fit))
-        print(f"\ncalibrated (feasible cell nearest the Fig. 5.7 reading {PRIOR}): V_abs0 = {best['V_abs0_uL']:g} uL, "
-              f"k_abs = {best['k_abs_uL_s']:g} uL/s; feasible set ({len(fit)} of {len(rows)} cells): "
+        print(f"\ncalibrated (of the cells that meet both statements for every DEM seed {sorted(per_seed)}, the one "
+              f"nearest the Fig. 5.7 reading {PRIOR}): V_abs0 = {best['V_abs0_uL']:g} uL, "
+              f"k_abs = {best['k_abs_uL_s']:g} uL/s; that set ({len(fit)} of {len(rows)} cells): "
               f"V_abs0 {result['feasible_V_abs0_uL']} uL, k_abs {result['feasible_k_abs_uL_s']} uL/s")
     else:
-        print("\nno grid cell meets both statements")
+        print("\nno grid cell meets both statements for every seed")
     pred = _runs(out, "predict_fill0.4")
     if pred:
         print("\nprediction, fill 0.4 (spray 80 s, mix to 480 s; thesis: gradient gone after ~480 s, there at 300 s)")
@@ -193,16 +215,21 @@ def figures(out, rows, result, mix, pred, fig_dir: Path):
     ks = sorted({r["k_abs_uL_s"] for r in rows})
     T = np.full((len(vs), len(ks)), np.nan)
     L = np.full_like(T, np.nan)
+    early = []
     for r in rows:
         i, j = vs.index(r["V_abs0_uL"]), ks.index(r["k_abs_uL_s"])
-        T[i, j] = r["t_gone"] if r["t_gone"] is not None else 500.0
+        T[i, j] = max(r["G240"] / r["s240"], r["G480"] / r["s480"])
         L[i, j] = r["level"]
+        if not r["G180"] > r["s180"]:
+            early.append((j, i))
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.8), constrained_layout=True)
-    im = a1.imshow(T, origin="lower", aspect="auto", cmap="viridis", vmin=80, vmax=500)
-    fig.colorbar(im, ax=a1, label="t_gone (s; 500 = not by 480 s)")
+    im = a1.imshow(T, origin="lower", aspect="auto", cmap="viridis_r", vmin=0, vmax=3)
+    fig.colorbar(im, ax=a1, label="max(G/s at 240 s, at 480 s) (fit <= 1)")
+    for j, i in early:
+        a1.plot(j, i, "rx", ms=9)
     im2 = a2.imshow(L, origin="lower", aspect="auto", cmap="magma")
     fig.colorbar(im2, ax=a2, label="absorbed slope 120-160 s / 0-40 s")
-    for ax, title in ((a1, "(a) spray 80 s + mix: gradient gone at (thesis 180-240 s)"),
+    for ax, title in ((a1, "(a) spray 80 s + mix: G/s at 240 and 480 s (x: gone by 180 s)"),
                       (a2, f"(b) continuous: levelling (fit <= {LEVEL})")):
         ax.set_xticks(range(len(ks)), [f"{k:g}" for k in ks])
         ax.set_yticks(range(len(vs)), [f"{v:g}" for v in vs])
@@ -250,16 +277,19 @@ def main(argv=None):
     ap.add_argument("--out", default="outputs/calibrate_water")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--report", action="store_true", help="only the tables and figures of the finished runs")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1],
+                    help="DEM seeds of the fill 0.33 bed (the fit uses the cells that meet both statements for all)")
     ap.add_argument("--figures", default="docs/figures", help="folder for the figures ('' = none)")
     a = ap.parse_args(argv)
     out = Path(a.out)
     t0 = time.perf_counter()
     if not a.report:
-        traj = dem(out, 0.33)
         cases = list(itertools.product(V_GRID, K_GRID))
-        grid_sweep(out, "mix_fill0.33", 0.33, traj, "spray_mix", 480.0, cases, a.workers)
-        grid_sweep(out, "continuous_fill0.33", 0.33, traj, "continuous", 160.0, cases, a.workers)
-    res = report(out, Path(a.figures) if a.figures else None)
+        for seed in a.seeds:
+            traj = dem(out, 0.33, seed=seed)
+            grid_sweep(out, f"mix_fill0.33{sfx(seed)}", 0.33, traj, "spray_mix", 480.0, cases, a.workers)
+            grid_sweep(out, f"continuous_fill0.33{sfx(seed)}", 0.33, traj, "continuous", 160.0, cases, a.workers)
+    res = report(out, Path(a.figures) if a.figures else None, a.seeds)
     if not a.report and res.get("calibrated"):
         cal = res["calibrated"]
         lo_v, hi_v = res["feasible_V_abs0_uL"]
@@ -267,7 +297,7 @@ def main(argv=None):
         corners = {(cal["V_abs0_uL"], cal["k_abs_uL_s"]), (lo_v, lo_k), (hi_v, hi_k), (lo_v, hi_k), (hi_v, lo_k)}
         traj4 = dem(out, 0.4)
         grid_sweep(out, "predict_fill0.4", 0.4, traj4, "spray_mix", 480.0, sorted(corners), a.workers)
-        report(out, Path(a.figures) if a.figures else None)
+        report(out, Path(a.figures) if a.figures else None, a.seeds)
     print(f"total {time.perf_counter() - t0:.0f} s")
 
 
