@@ -7,7 +7,8 @@ show the nozzle) and onto the grains touching the wall (a share `wall_fraction`,
 The 2D spray rate is the experimental one scaled by N_model / N_experiment (1137/86051 at fill
 0.33 with 1.95 mL/s, 1364/102985 at 0.4 with 2.54 mL/s). Each grain absorbs up to V_abs0 at
 once and then at k_abs; free water FILLs neighbours' pores, then is shared equally at rate u
-(docs/model.md section 6; V_abs0 = 2 uL and k_abs = 0.002 uL/s are Decisions, overridable).
+(docs/model.md section 6; V_abs0 = 1 uL and k_abs = 0.001 uL/s are calibrated to the thesis'
+statements on these runs, section 6.6, feasible 0.5-1 uL and 0.00025-0.001 uL/s; overridable).
 Protocols: `continuous` (spraying 160 s, profiles at 40/80/120/160 s, Figs. 5.8, 5.11) and
 `spray_mix` (80 s spraying then mixing to 480 s; profiles at 80/180/240/480 s for fill 0.33,
 Fig. 5.9, and 80/150/300/480 s for 0.4, Fig. 5.12).
@@ -48,8 +49,10 @@ PARAMS = [
     Param("n_experiment", 0, "-", "grains in the experiment; 0 = thesis (86051 / 102985)", lo=0, hi=10 ** 9),
     Param("n_particles", 0, "-", "grains in the model; 0 = thesis (1137 / 1364)", lo=0, hi=200000),
     Param("wall_fraction", 0.2, "-", "share of the spray landing on wall-contact grains (Decision)", lo=0.0, hi=1.0),
-    Param("V_abs0", 2.0, "uL", "absorption volume filled at once per grain (Decision)", lo=0.0, hi=1e3),
-    Param("k_abs", 0.002, "uL/s", "absorption rate beyond V_abs0 (Decision)", lo=0.0, hi=1e3),
+    Param("V_abs0", 1.0, "uL", "absorption volume filled at once per grain (calibrated, docs/model.md "
+          "section 6.6; feasible 0.5-1)", lo=0.0, hi=1e3),
+    Param("k_abs", 0.001, "uL/s", "absorption rate beyond V_abs0 (calibrated; feasible 0.00025-0.001)",
+          lo=0.0, hi=1e3),
     Param("u", 1.0, "1/s", "free-water transfer rate (thesis 1)", lo=1e-4, hi=100.0),
     Param("n_depths", 0, "-", "profile samples; 0 = 4 (fill 0.33) / 5 (0.4)", lo=0, hi=50),
     Param("profile_times", "", "s", "profile snapshot times; empty = the thesis' for the protocol"),

@@ -48,15 +48,15 @@ class ProfileParams:
 
 @dataclass(frozen=True)
 class WaterParams:
-    """V_abs0_m3: absorption volume filled at once, m^3 per grain (**Decision** 2.0e-9,
-    docs/model.md section 6.1).
-    k_abs_m3_s: absorption rate beyond it, m^3/s (**Decision** 2.0e-12). u_per_s: transfer rate,
+    """V_abs0_m3: absorption volume filled at once, m^3 per grain (1.0e-9, **calibrated**,
+    docs/model.md sections 6.1 and 6.6; feasible 0.5e-9 to 1.0e-9).
+    k_abs_m3_s: absorption rate beyond it, m^3/s (1.0e-12, calibrated; feasible 0.25e-12 to 1e-12). u_per_s: transfer rate,
     1/s (thesis 1). dt_w_s: water step, s (None: 1/u, the thesis). contact_gap_m: surface gap
     below which grains are neighbours, m. nopass_walls: names of walls whose contact grains pass
     no water on (None: all); nopass_geometry: also grains touching geometry particles.
     spray: SprayParams or None. profile: ProfileParams or None. profile_times_s: snapshots, s."""
-    V_abs0_m3: float = 2.0e-9
-    k_abs_m3_s: float = 2.0e-12
+    V_abs0_m3: float = 1.0e-9
+    k_abs_m3_s: float = 1.0e-12
     u_per_s: float = 1.0
     dt_w_s: float | None = None
     contact_gap_m: float = 0.0
@@ -302,8 +302,9 @@ class WaterModule(SteppedModule):
                    mean_per_grain_uL=float((va + vf).mean() / UL) if self.n else None,
                    grains_above_V_abs0=int(((va + vf) > self.p.V_abs0_m3).sum()),
                    parameters=self.p.describe(),
-                   parameter_note="V_abs0 and k_abs are Decisions, docs/model.md section 6.1 (the thesis shows "
-                                  "them only as a plot, Fig. 5.7); override them in the scene",
+                   parameter_note="V_abs0 and k_abs default to values calibrated to the thesis' statements on the "
+                                  "spray runs (docs/model.md section 6.6; the thesis shows them only as a plot, "
+                                  "Fig. 5.7); override them in the scene",
                    profiles={f"{t:g}": s for t, s in sorted(self.snapshots.items())})
         return out
 
