@@ -40,6 +40,8 @@ PARAMS = [
     Param("friction_cap", "abs", "-", "Coulomb cap of Eq. 2.4: mu |F_n| (abs, thesis) or mu max(F_n, 0) "
           "(compressive: no friction while the dashpot pulls; docs/model.md section 1.3)",
           choices=("abs", "compressive")),
+    Param("baffle_friction", "wall", "-", "friction of grains on the baffles: wall values (mu_pw, gamma_pw; "
+          "a Decision) or grain values (mu_pp, gamma_pp)", choices=("wall", "grain")),
     Param("store_trajectory", 0.0, "s", "store positions every so many s in trajectory.h5 (0 = off), "
           "for post-processing (entropy on other cells)", lo=0.0, hi=1e4),
     Param("stiffness_scale", 1.0, "-", "k_n multiplier; eta_n scales with its square root so the "
@@ -64,7 +66,7 @@ def build(p, ctx):
     ks = p["stiffness_scale"]
     # k_n x ks and eta_n x sqrt(ks): beta t_n, hence e = exp(-beta t_n), is unchanged
     mat = WHEAT.with_(rotation=p["rotation"], k_n=WHEAT.k_n * ks, eta_n=WHEAT.eta_n * math.sqrt(ks),
-                      friction_cap=p["friction_cap"])
+                      friction_cap=p["friction_cap"], geometry_friction=p["baffle_friction"])
     n = p["n_particles"] or particle_count(D, eps)
     omega = p["rpm"] * 2 * math.pi / 60
     blen = p["baffle_length"] or {"none": 0.0, "small": 0.05, "large": 0.10}[p["baffles"]]

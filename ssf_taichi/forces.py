@@ -48,6 +48,7 @@ class _ContactTerm(ForceTerm):
     """Shared contact evaluation: normal spring-dashpot plus regularised Coulomb friction."""
     has_stats = True
     track_overlap = True
+    geometry_term = False   # contacts with geometry particles (their friction: Material.geometry_friction)
 
     def bind(self, sim):
         super().bind(sim)
@@ -130,10 +131,14 @@ class _ContactTerm(ForceTerm):
         """Viscous coefficient (kg/s) over this step for a contact of grain i (kind 0: with a
         grain of inverse mass im_j, 1: with a wall or geometry particle): precomputed by the
         Simulation when all grains have one mass, else per contact (contact.viscous_coefficient)."""
-        gamma = self.mat.gamma_pp if ti.static(kind == 0) else self.mat.gamma_pw
+        grain_pair = ti.static(kind == 0 or (self.geometry_term and self.mat.geometry_friction == "grain"))
+        gamma = self.mat.gamma_pp if ti.static(grain_pair) else self.mat.gamma_pw
         g = gamma
-        if ti.static(self.sim.uniform_mass or not self.mat.exponential_friction):
-            g = self.sim.gamma_eff[kind]
+        # the table holds [grain pair, wall material]; grain material against an infinite-mass
+        # body is the explicit gamma_pp (= table[0]) or, exponential, computed per contact
+        if ti.static((self.sim.uniform_mass or not self.mat.exponential_friction)
+                     and not (kind == 1 and grain_pair and self.mat.exponential_friction)):
+            g = self.sim.gamma_eff[ti.static(0 if grain_pair else 1)]
         else:
             inv_m_t = (self.s.inv_mass[i] + im_j) * ti.static(self.spin_factor)
             g = viscous_coefficient(gamma, inv_m_t, dt, self.bed, True)
@@ -166,6 +171,8 @@ class _ContactTerm(ForceTerm):
             vj_t = vj_n
             im_j = 0.0
             mu = self.mat.mu_pw
+            if ti.static(kind == 1 and self.geometry_term and self.mat.geometry_friction == "grain"):
+                mu = self.mat.mu_pp
             if ti.static(kind == 0):
                 vj_n = self.vel_n(j)
                 vj_t = self.vel_t(j)
@@ -273,9 +280,11 @@ class PairContacts(_ContactTerm):
 
 @ti.data_oriented
 class GeometryContacts(_ContactTerm):
-    """Grains against prescribed-motion geometry particles (mu_pw, gamma_pw; infinite mass).
+    """Grains against prescribed-motion geometry particles (mu_pw, gamma_pw, or mu_pp, gamma_pp with
+    Material.geometry_friction = 'grain'; infinite mass).
     normal_only: no tangential force (a blade that only pushes)."""
     name = "geometry"
+    geometry_term = True
 
     def __init__(self, normal_only: bool = False):
         self.normal_only = bool(normal_only)

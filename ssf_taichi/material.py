@@ -24,6 +24,8 @@ MIN_STEPS_PER_CONTACT = 10   # a user dt giving fewer steps per contact than thi
 TANGENTIAL_INTEGRATORS = ("auto", "exponential", "explicit")
 #: how the Coulomb cap of Eq. 2.4 reads the normal force (docs/model.md section 1.3)
 FRICTION_CAPS = ("abs", "compressive")
+#: friction pair of grains against geometry particles (baffles): wall or grain values (section 1.3)
+GEOMETRY_FRICTIONS = ("wall", "grain")
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,8 @@ class Material:
     friction_cap: 'abs' (default, the thesis' Eq. 2.4 as printed) caps friction at mu |F_n|, so
     friction still acts while the unclamped dashpot pulls at the end of a contact; 'compressive'
     caps it at mu max(F_n, 0), no friction while the contact pulls (docs/model.md section 1.3).
+    geometry_friction: friction of grains against geometry particles (baffles): 'wall' (default,
+    mu_pw and gamma_pw, a Decision) or 'grain' (mu_pp and gamma_pp, for studies of the baffles).
     """
     d_p: float = 4.9e-3
     mass: float = 7.2e-5
@@ -60,6 +64,7 @@ class Material:
     velocity_estimate: str = "predicted"
     tangential_integrator: str = "auto"
     friction_cap: str = "abs"
+    geometry_friction: str = "wall"
 
     def __post_init__(self):
         for name in ("d_p", "mass", "k_n"):
@@ -76,6 +81,9 @@ class Material:
                                 f"{', '.join(TANGENTIAL_INTEGRATORS)}; got {self.tangential_integrator!r}")
         if self.friction_cap not in FRICTION_CAPS:
             raise SSFInputError(f"friction_cap must be one of {', '.join(FRICTION_CAPS)}; got {self.friction_cap!r}")
+        if self.geometry_friction not in GEOMETRY_FRICTIONS:
+            raise SSFInputError(f"geometry_friction must be one of {', '.join(GEOMETRY_FRICTIONS)}; "
+                                f"got {self.geometry_friction!r}")
         if self.eta_n ** 2 >= 4 * self.k_n * self.mass / 2 and self.eta_n > 0:
             m_eff = self.mass / 2
             raise SSFInputError(
