@@ -637,3 +637,44 @@ def test_sliding_impact_friction_cap(cap):
 def test_friction_cap_is_checked():
     with pytest.raises(SSFInputError, match="friction_cap"):
         WHEAT.with_(friction_cap="positive")
+
+
+# ------------------------------------------------------------------ friction on geometry particles
+
+def _first_step_on(surface, geometry_friction, v_t):
+    """2D, gravity on: one grain resting (overlap m g / k) on top of a large static geometry
+    particle (surface='geometry') or on an analytic floor ('wall'), sliding at v_t; returns the
+    change of its horizontal velocity over the first step and dt."""
+    from ssf_taichi.engine import Simulation
+    mat = WHEAT.with_(geometry_friction=geometry_friction, velocity_estimate="lagged")
+    rg = 0.02
+    deq = mat.mass * GRAVITY / mat.k_n
+    b = ModelBuilder(2, mat)
+    if surface == "geometry":
+        b.add_grains([[0.0, rg + mat.radius - deq]], v=[[v_t, 0.0]])
+        b.add_geometry([[0.0, 0.0]], radius=rg)
+    else:
+        b.add_grains([[0.0, mat.radius - deq]], v=[[v_t, 0.0]])
+        b.add_wall(Plane((0.0, 0.0), (0.0, 1.0), name="floor"))
+    sim = Simulation(b.finalize(np.array([-0.05, -0.03]), np.array([0.05, 0.06])))
+    sim.advance(1, check=False)
+    return sim.v.to_numpy()[0, 0] - v_t, sim.dt
+
+
+@pytest.mark.parametrize("v_t", [0.05, 1e-5])    # Coulomb branch, viscous branch
+def test_geometry_friction_choice(v_t):
+    """Material.geometry_friction='grain' gives a grain on a geometry particle the grain-grain
+    friction: in the Coulomb branch it loses mu g dt of speed (mu_pp 0.5 instead of mu_pw 1.5),
+    in the viscous branch gamma v dt / m (gamma_pp 1 instead of gamma_pw 3); analytic walls keep
+    the wall values whatever the option."""
+    dv_wall, dt = _first_step_on("geometry", "wall", v_t)
+    dv_grain, _ = _first_step_on("geometry", "grain", v_t)
+    if v_t > 1e-3:
+        assert dv_wall == pytest.approx(-WHEAT.mu_pw * GRAVITY * dt, rel=1e-6)
+        assert dv_grain == pytest.approx(-WHEAT.mu_pp * GRAVITY * dt, rel=1e-6)
+    else:
+        assert dv_wall == pytest.approx(-WHEAT.gamma_pw * v_t * dt / M, rel=1e-6)
+        assert dv_grain == pytest.approx(-WHEAT.gamma_pp * v_t * dt / M, rel=1e-6)
+    assert _first_step_on("wall", "grain", v_t)[0] == _first_step_on("wall", "wall", v_t)[0]
+    with pytest.raises(SSFInputError, match="geometry_friction"):
+        WHEAT.with_(geometry_friction="baffle")
