@@ -112,7 +112,7 @@ def mix_numbers(s: dict) -> dict:
     prof = {float(t): p for t, p in s["results"]["water"]["profiles"].items()}
     g = {t: gradient_index(p) for t, p in prof.items()}
     sc = {t: sampling_scatter(p) for t, p in prof.items()}
-    return dict(t_gone=gradient_gone_time(prof, after=80.0), G80=g.get(80.0), G180=g.get(180.0),
+    return dict(t_gone=gradient_gone_time(prof, after=80.0), G80=g.get(80.0), G150=g.get(150.0), G180=g.get(180.0),
                 G240=g.get(240.0), G300=g.get(300.0), G480=g.get(480.0), s240=sc.get(240.0), s180=sc.get(180.0),
                 s480=sc.get(480.0), s300=sc.get(300.0),
                 profiles=prof)
@@ -190,9 +190,7 @@ def report(out: Path, fig_dir: Path | None, seeds=(0,)) -> dict:
         result["prediction"] = []
         for key, (s, _m) in sorted(pred.items()):
             mx = mix_numbers(s)
-            g150 = mix_numbers(s)["profiles"].get(150.0)
-            from ssf_taichi.analysis import gradient_index
-            G150 = gradient_index(g150) if g150 else float("nan")
+            G150 = mx["G150"] if mx["G150"] is not None else float("nan")
             tg = f"{mx['t_gone']:.0f}" if mx["t_gone"] is not None else ">480"
             like = bool(mx["G300"] > mx["s300"] and mx["G480"] <= mx["s480"])
             print(f"{key[0]:>9g} {key[1]:>10g} {tg:>7} {G150:>6.3f} {mx['G300']:>6.3f} {mx['s300']:>6.3f} "

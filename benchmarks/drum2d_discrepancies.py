@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ssf_taichi.analysis import entropy_of_mixing, mixing_time
-from ssf_taichi.constants import MIXED_ENTROPY
+from ssf_taichi.analysis import entropy_cell_size_2d, entropy_of_mixing, mixing_time
+from ssf_taichi.constants import MIXED_ENTROPY, PACKING_2D
 
 
 def _occupancy(x, cell, origin):
@@ -46,15 +46,11 @@ def study(run: Path) -> dict:
     D = s["parameters"]["diameter"]["value"]
     R = D / 2
     blen = s["parameters_si"].get("baffle_length_m", 0.0)
-    cell0 = s.get("analysis", {}).get("entropy_cell_size_m")
     tr = Trajectory.load(run / "trajectory.h5")
     tag = np.asarray(tr.tag, int)
-    if cell0 is None:      # the scene's rule (docs/model.md section 3.2)
-        from ssf_taichi.analysis import entropy_cell_size_2d
-        from ssf_taichi.constants import PACKING_2D
-        n = len(tag)
-        d = 2 * float(np.mean(tr.radius))
-        cell0 = entropy_cell_size_2d(n, n * math.pi * d * d / 4 / PACKING_2D)
+    n = len(tag)
+    d = 2 * float(np.mean(tr.radius))
+    cell0 = entropy_cell_size_2d(n, n * math.pi * d * d / 4 / PACKING_2D)   # drum2d's rule (section 3.2)
     variants = {f"cells x {f:g}": dict(cell=cell0 * f) for f in (1.0, 0.5, 0.75, 1.5, 2.0)}
     variants["thesis grid: 10 x 10 over the drum"] = dict(cell=D / 10, origin=np.array([-R, -R]))
     variants["colours split at mid-height"] = dict(cell=cell0, recolour=True)
