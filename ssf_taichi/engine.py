@@ -11,9 +11,11 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     particle moved more than skin / 2, sets F = m g, sums the force terms and integrates;
     module updates and guard checks fire on their triggers between steps;
   - `kernel='serial'` runs many steps in one serial kernel launch (each pair once, reactions
-    stored directly); `'parallel'` one parallel launch per step (each pair once, reactions
-    gathered through the reverse list: no atomics on forces, so results are reproducible bit
-    for bit at any thread count). Both are deterministic; the default is chosen by size/arch.
+    stored directly); `'parallel'` one launch of two parallel loops per step (forces grain by
+    grain, each pair once, its value kept in a compact per-pair slot; then reactions gathered
+    through the reverse list and the kick-drift: no atomics on forces, so results are
+    reproducible bit for bit at any thread count). Both are deterministic; the default is
+    chosen by arch, threads and size (PARALLEL_ABOVE).
   - Every `check_every` steps (and at the end of each `advance`) the guards run: NaN/inf,
     overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
     unless `track_overlap=False`, else seen at the checks only), kinetic-energy
@@ -42,12 +44,12 @@ from .schedule import EverySeconds, EverySteps, Schedule
 from .state import State
 
 KERNELS = ("serial", "parallel")
-#: on a multi-core CPU the parallel kernel would be the default from this many grains; on the
-#: 2-core reference machine the serial kernel was faster at every size measured (1137 to 1e6
-#: grains, benchmarks/dem_throughput.py: 36k grains 2.2e7 against 1.9e7 grain-steps/s; each
-#: parallel loop costs a thread-pool round trip of ~70 us with 2 threads), so the CPU default is
-#: serial at any size; GPUs run the parallel kernel
-PARALLEL_ABOVE = 10 ** 12
+#: on a multi-core CPU the parallel kernel is the default from this many grains. Measured on the
+#: 2-core reference machine (benchmarks/dem_throughput.py --threads 2, serial / parallel
+#: steps/s): drum2d N = 1137 2.2e4 / 4.5e3, box 10k 2219 / 1658, box 36k 576 / 704, box 100k
+#: 216 / 271, thesis drum3d 387 / 460: each parallel loop costs a thread-pool round trip of
+#: ~50-100 us with 2 threads, which only large beds repay; GPUs always run the parallel kernel
+PARALLEL_ABOVE = 20000
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
@@ -146,6 +148,8 @@ class Simulation:
             if hasattr(term, "track_overlap"):
                 term.track_overlap = self.track_overlap
             term.bind(self)
+        self.grain_terms = [t for t in self.terms if t.per_grain]
+        self.loop_terms = [t for t in self.terms if not t.per_grain]
         # motion poses at t and t + dt (at most 2 components: cos/sin of a rotation)
         self.poses = ti.Vector.field(2, ti.f64, (max(len(model.motions), 1), 2))
         # diagnostics
@@ -217,33 +221,46 @@ class Simulation:
 
     # -- device functions -----------------------------------------------------------------
     @ti.func
-    def _move_geometry(self, t, dt):
-        """Geometry particles to their positions at t, velocity over the step; each motion's
-        pose (a rotation's cos/sin) is computed once per step, not per particle."""
-        s = self.s
+    def _set_poses(self, t, dt):
+        """Each motion's pose at t and t + dt (a rotation's cos/sin), once per step."""
         for q in ti.static(range(len(self.model.motions))):
             self.poses[q, 0] = self.model.motions[q].pose(t)
             self.poses[q, 1] = self.model.motions[q].pose(t + dt)
+
+    @ti.func
+    def _place_geometry(self, g, dt):
+        """Geometry particle g to its position at the poses' t, velocity over the step."""
+        s = self.s
+        ref = s.geom_ref[g]
+        k = s.geom_motion[g]
+        p0 = ref
+        p1 = ref
+        for q in ti.static(range(len(self.model.motions))):
+            if k == q:
+                p0 = self.model.motions[q].place(self.poses[q, 0], ref)
+                p1 = self.model.motions[q].place(self.poses[q, 1], ref)
+        s.x[self.n + g] = p0
+        s.v[self.n + g] = (p1 - p0) / dt
+        self.nl.flag_moved(self.n + g, p0)
+
+    @ti.func
+    def _move_geometry(self, t, dt):
+        """Geometry particles to their positions at t, velocity over the step."""
+        self._set_poses(t, dt)
         for g in range(self.ng):
-            ref = s.geom_ref[g]
-            k = s.geom_motion[g]
-            p0 = ref
-            p1 = ref
-            for q in ti.static(range(len(self.model.motions))):
-                if k == q:
-                    p0 = self.model.motions[q].place(self.poses[q, 0], ref)
-                    p1 = self.model.motions[q].place(self.poses[q, 1], ref)
-            s.x[self.n + g] = p0
-            s.v[self.n + g] = (p1 - p0) / dt
-            self.nl.flag_moved(self.n + g, p0)
+            self._place_geometry(g, dt)
+
+    @ti.func
+    def _clear_grain(self, i):
+        s = self.s
+        s.f[i] = ti.Vector(self.model.gravity, dt=self.real) / s.inv_mass[i]
+        if ti.static(self.rotation):
+            s.tq[i] = ti.zero(s.tq[i])
 
     @ti.func
     def _clear_forces(self):
-        s = self.s
         for i in range(self.n):
-            s.f[i] = ti.Vector(self.model.gravity, dt=self.real) / s.inv_mass[i]
-            if ti.static(self.rotation):
-                s.tq[i] = ti.zero(s.tq[i])
+            self._clear_grain(i)
 
     @ti.func
     def _forces(self, t, dt):
@@ -272,7 +289,26 @@ class Simulation:
 
     @ti.kernel
     def _step_parallel(self, t: ti.f64, dt: ti.f64):
-        self._step_body(t, dt)
+        """One step in two parallel loops (each loop costs a thread-pool round trip, ~50-100 us
+        with 2 CPU threads, a launch on a GPU): forces grain by grain (every per-grain term),
+        then reactions gathered, kick-drift and the geometry moved on to t + dt. Geometry must
+        be at t on entry (LeapFrog.steps). Terms without `per_grain` keep their own loops."""
+        for i in range(self.n):
+            self._clear_grain(i)
+            for term in ti.static(self.grain_terms):
+                term.add_grain(i, t, dt)
+        for term in ti.static(self.loop_terms):
+            term.apply(t, dt)
+        if ti.static(self.ng > 0):
+            self._set_poses(t + dt, dt)
+        for k in range(self.n + self.ng):
+            if k < self.n:
+                for term in ti.static(self.grain_terms):
+                    term.finish_grain(k)
+                self.integrator.update_grain(k, dt)
+            else:
+                if ti.static(self.ng > 0):
+                    self._place_geometry(k - self.n, dt)
 
     @ti.kernel
     def _step_fused(self, t0: ti.f64, dt: ti.f64, n_steps: ti.i32):

@@ -9,7 +9,11 @@ Contract: a force term is a `@ti.data_oriented` object with
   - `stats(i, t, dt)` (`@ti.func`, optional through `has_stats`): (deepest overlap / contact
     distance, contacts with tangential slip, of them in the viscous branch) of grain i, for the
     diagnostics pass only (never in the step),
-  - `dt_limit(material)` (s or None): a bound on the DEM step this term's stiffness imposes.
+  - `dt_limit(material)` (s or None): a bound on the DEM step this term's stiffness imposes,
+  - `per_grain` (bool) with `add_grain(i, t, dt)` and `finish_grain(i)` (`@ti.func`s): the same
+    forces one grain at a time, writing only grain i's own entries (and slots it owns), for the
+    parallel kernel's fused loops (`add_grain` in the force loop, `finish_grain` in the
+    integration loop, after every `add_grain`); terms without it keep their own loop there.
 The Simulation sums a compile-time list of terms; a physics module adds its own terms through
 `PhysicsModule.force_terms(model)` without editing the engine.
 
@@ -30,6 +34,7 @@ from .material import BED_FACTOR
 class ForceTerm:
     name = "term"
     has_stats = False
+    per_grain = False
 
     def bind(self, sim) -> None:
         self.sim = sim
@@ -88,19 +93,31 @@ class _ContactTerm(ForceTerm):
 
     @ti.func
     def add_to_grain(self, i, fi, tqi, ov):
-        """Add a term's force and torque on grain i and track its deepest overlap."""
+        """Add a term's force and torque on grain i and track its deepest overlap. Plain
+        load-and-store, not `+=` (an atomic in a parallel loop): only grain i's own loop
+        iteration writes its entries."""
         s = self.s
-        s.f[i] += fi
+        s.f[i] = s.f[i] + fi
         if ti.static(s.rotation):
-            s.tq[i] += tqi
+            s.tq[i] = s.tq[i] + tqi
         if ti.static(self.track_overlap):
             s.ov_track[i] = ti.max(s.ov_track[i], ov)
+
+    per_grain = True
+
+    @ti.func
+    def add_grain(self, i, t, dt):
+        fi, tqi, ov, _nt, _nv = self.scan(i, t, dt)
+        self.add_to_grain(i, fi, tqi, ov)
+
+    @ti.func
+    def finish_grain(self, i):
+        pass
 
     @ti.func
     def apply(self, t, dt):
         for i in range(self.s.n):
-            fi, tqi, ov, _nt, _nv = self.scan(i, t, dt)
-            self.add_to_grain(i, fi, tqi, ov)
+            self.add_grain(i, t, dt)
 
     @ti.func
     def stats(self, i, t, dt):
@@ -228,13 +245,13 @@ class PairContacts(_ContactTerm):
         ri = s.radius[i]
         ov = 0.0
         for k in range(nl.n_nbr[i]):
-            p = i * nl.cap + k
-            j = nl.nbr[p]
+            j = nl.nbr[i * nl.cap + k]
             hit, fc, tn, ovk, _v, _h = self.pair(i, j, dt)
             fi += fc
             if ti.static(s.rotation):
                 tqi -= ri * tn
             if ti.static(self.gather):
+                p = nl.slot(i, k)
                 self.pf[p] = fc
                 if ti.static(s.rotation):
                     self.ptn[p] = tn
@@ -246,23 +263,34 @@ class PairContacts(_ContactTerm):
         self.add_to_grain(i, fi, tqi, ov)
 
     @ti.func
+    def add_grain(self, i, t, dt):
+        self.grain(i, dt)
+
+    @ti.func
+    def finish_grain(self, j):
+        """Gathered reactions of grain j (the pairs i < j that hold j), parallel kernels only."""
+        if ti.static(self.gather):
+            s = self.s
+            nl = self.nl
+            fj = ti.zero(s.f[j])
+            tqj = ti.Vector.zero(s.real, s.spin_n)
+            for q in range(nl.n_rev[j]):
+                p = nl.rev[j * nl.rcap + q]
+                fj -= self.pf[p]
+                if ti.static(s.rotation):
+                    tqj -= self.ptn[p]
+            s.f[j] = s.f[j] + fj   # j's own iteration: no atomic needed
+            if ti.static(s.rotation):
+                s.tq[j] = s.tq[j] + s.radius[j] * tqj
+
+    @ti.func
     def apply(self, t, dt):
         s = self.s
         for i in range(s.n):
             self.grain(i, dt)
         if ti.static(self.gather):
-            nl = self.nl
             for j in range(s.n):
-                fj = ti.zero(s.f[j])
-                tqj = ti.Vector.zero(s.real, s.spin_n)
-                for q in range(nl.n_rev[j]):
-                    p = nl.rev[j * nl.rcap + q]
-                    fj -= self.pf[p]
-                    if ti.static(s.rotation):
-                        tqj -= self.ptn[p]
-                s.f[j] += fj
-                if ti.static(s.rotation):
-                    s.tq[j] += s.radius[j] * tqj
+                self.finish_grain(j)
 
     @ti.func
     def stats(self, i, t, dt):
@@ -370,6 +398,7 @@ class ExternalForce(ForceTerm):
     """A per-grain force field `f_ext` (N, dim) in N that a module or the user writes (e.g. gas
     drag); added every step. `set(f)` writes it from numpy."""
     name = "external"
+    per_grain = True
 
     def bind(self, sim):
         super().bind(sim)
@@ -383,6 +412,14 @@ class ExternalForce(ForceTerm):
         self.f_ext.from_numpy(a)
 
     @ti.func
+    def add_grain(self, i, t, dt):
+        self.s.f[i] = self.s.f[i] + self.f_ext[i]
+
+    @ti.func
+    def finish_grain(self, i):
+        pass
+
+    @ti.func
     def apply(self, t, dt):
         for i in range(self.s.n):
-            self.s.f[i] += self.f_ext[i]
+            self.add_grain(i, t, dt)

@@ -33,24 +33,28 @@ class LeapFrog:
         self.s = sim.s
 
     @ti.func
-    def update(self, dt):
+    def update_grain(self, i, dt):
+        """One grain's kick-drift (the parallel kernel fuses it into its last loop)."""
         s = self.s
-        nl = self.sim.nl
-        for i in range(s.n):
-            a = s.f[i] * s.inv_mass[i]
-            vn = s.v[i] + a * dt
-            s.v[i] = vn
-            xn = s.x[i] + vn * dt
-            s.x[i] = xn
-            nl.flag_moved(i, xn)
-            if ti.static(s.predicted):
-                s.v_est[i] = vn + 0.5 * dt * a
-            if ti.static(s.rotation):
-                al = s.tq[i] * s.inv_inertia[i]
-                wn = s.w[i] + al * dt
-                s.w[i] = wn
-                if ti.static(s.predict_tangential):
-                    s.w_est[i] = wn + 0.5 * dt * al
+        a = s.f[i] * s.inv_mass[i]
+        vn = s.v[i] + a * dt
+        s.v[i] = vn
+        xn = s.x[i] + vn * dt
+        s.x[i] = xn
+        self.sim.nl.flag_moved(i, xn)
+        if ti.static(s.predicted):
+            s.v_est[i] = vn + 0.5 * dt * a
+        if ti.static(s.rotation):
+            al = s.tq[i] * s.inv_inertia[i]
+            wn = s.w[i] + al * dt
+            s.w[i] = wn
+            if ti.static(s.predict_tangential):
+                s.w_est[i] = wn + 0.5 * dt * al
+
+    @ti.func
+    def update(self, dt):
+        for i in range(self.s.n):
+            self.update_grain(i, dt)
 
     def steps(self, n: int):
         sim = self.sim
@@ -60,9 +64,11 @@ class LeapFrog:
             sim._step_fused(sim.t, sim.dt, n)
             sim.step_count += n
         else:
+            # each step leaves the geometry at the next step's time; bring it to t first
+            sim._rebuild_kernel(sim.t, sim.dt, 1)
             for _ in range(n):
                 if sim.nl.rebuild[None]:
-                    sim._rebuild_kernel(sim.t, sim.dt, 1)
+                    sim._rebuild_kernel(sim.t, sim.dt, 0)
                 sim._step_parallel(sim.t, sim.dt)
                 sim.step_count += 1
 

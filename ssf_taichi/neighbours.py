@@ -3,9 +3,12 @@
 Contract: `VerletList(state, grid, skin, cap_pairs, cap_geometry, reverse)` owns, for the N grains,
   nbr (N * cap_pairs,), n_nbr (N,)      grain neighbours j > i with |x_i - x_j| < r_i + r_j + skin,
   gnbr (N * cap_geometry,), n_gnbr (N,) geometry particles within r_i + r_g + skin,
-  rev (N * cap_rev,), n_rev (N,)        (reverse=True) for each grain j, the list slots p = i *
-                                        cap_pairs + k of the pairs (i < j) that hold j, so that a
-                                        parallel kernel can gather reactions without atomics,
+  off (N,)                              (reverse=True) exclusive prefix sum of n_nbr: pair k of
+                                        grain i has the compact slot p = off[i] + k (`slot`), so
+                                        that per-pair values fill one dense array,
+  rev (N * cap_rev,), n_rev (N,)        (reverse=True) for each grain j, the compact slots p of
+                                        the pairs (i < j) that hold j, so that a parallel kernel
+                                        can gather reactions without atomics,
   x_ref (N + NG, dim)                   positions at the last build,
   rebuild[None]                         1 when a particle has moved more than skin / 2 since the
                                         last build (set by `flag_moved`), or after `invalidate`,
@@ -36,6 +39,7 @@ class VerletList:
         self.gnbr = ti.field(ti.i32, n * self.gcap)
         self.n_gnbr = ti.field(ti.i32, n)
         if self.reverse:
+            self.off = ti.field(ti.i32, n)
             self.rev = ti.field(ti.i32, n * self.rcap)
             self.n_rev = ti.field(ti.i32, n)
         self.x_ref = ti.Vector.field(state.dim, state.real, max(state.nt, 1))
@@ -48,7 +52,7 @@ class VerletList:
     @property
     def nbytes(self) -> int:
         n = max(self.s.n, 1)
-        b = 4 * n * (self.cap + self.gcap + 2 + (self.rcap + 1 if self.reverse else 0))
+        b = 4 * n * (self.cap + self.gcap + 2 + (self.rcap + 2 if self.reverse else 0))
         return b + self.s.dim * (8 if self.s.real == ti.f64 else 4) * max(self.s.nt, 1)
 
     def invalidate(self):
@@ -65,6 +69,11 @@ class VerletList:
     def flag_moved(self, i, xi):
         if self.moved(i, xi):
             self.rebuild[None] = 1
+
+    @ti.func
+    def slot(self, i, k):
+        """Compact slot of pair k of grain i's list (reverse lists only)."""
+        return self.off[i] + k
 
     @ti.func
     def _visit(self, i, j):
@@ -95,7 +104,7 @@ class VerletList:
                     if self.nbr[i * self.cap + q] == j:
                         c = self.n_rev[j]
                         if c < self.rcap:
-                            self.rev[j * self.rcap + c] = i * self.cap + q
+                            self.rev[j * self.rcap + c] = self.off[i] + q
                         self.n_rev[j] = c + 1
 
     @ti.func
@@ -117,6 +126,13 @@ class VerletList:
         for i in range(nt):
             self.x_ref[i] = s.x[i]
         if ti.static(self.reverse):
+            # compact slots: dense per-pair arrays keep the gather in cache (the padded
+            # i * cap + k layout spreads ~3 live pairs per grain over cap slots)
+            for _ in range(active):   # one iteration: a serial scan
+                acc = 0
+                for i in range(s.n):
+                    self.off[i] = acc
+                    acc += self.n_nbr[i]
             for j in range(n):
                 self.n_rev[j] = 0
                 g.for_each_neighbour(j, VerletList._visit_reverse, self)

@@ -64,7 +64,7 @@ def sizes(n: int, ng: int, dim: int, lo, hi, cell_size: float, real_bytes: int =
     grid = 4 * (3 * cells + 1 + (cells + SCAN_BLOCK - 1) // SCAN_BLOCK + 2 * NT)
     cap = CAP_PAIRS[d]
     gcap = (geometry_capacity or CAP_GEOMETRY[d]) if ng else 1
-    lists = 4 * N * (cap + gcap + 2 + ((cap + 4) + 1 if parallel else 0)) + d * b * NT
+    lists = 4 * N * (cap + gcap + 2 + ((cap + 4) + 2 if parallel else 0)) + d * b * NT
     terms = N * cap * b * (d + (s if rotation else 0)) if parallel else 0
     # host: numpy copies made while sampling (state() of x, v, radius, tag, w) and set-up
     host = HOST_BASE_BYTES + 8 * NT * (4 * d + 4)

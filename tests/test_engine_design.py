@@ -66,6 +66,43 @@ def test_serial_and_parallel_kernels_agree(bed, kernel):
     assert np.abs(a["x"] - b["x"]).max() < 1e-12
 
 
+def _paddle_bed():
+    """The bed of `_bed` with a paddle of geometry particles turning through it (no walls
+    moving): the parallel kernel moves geometry at the end of each step, the serial one at
+    the start, so a timing slip shows as a different trajectory."""
+    from ssf_taichi.walls import Rotation
+    rng = np.random.default_rng(5)
+    mat = WHEAT.with_(rotation=True)
+    g = np.arange(6) * 1.02 * D
+    x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + [0, 0, 0.6 * D]
+    x += rng.uniform(-0.005, 0.005, x.shape) * D
+    c = 2.5 * 1.02 * D
+    paddle = np.array([[c + k * 0.8 * D, c, 1.2 * D + m * 0.8 * D] for k in range(-4, 5) for m in range(4)])
+    clear = np.linalg.norm(x[:, None] - paddle[None], axis=2).min(1) > 1.05 * D
+    x = x[clear]
+    b = ModelBuilder(3, mat)
+    b.add_grains(x, v=rng.normal(0, 0.05, x.shape), w=rng.normal(0, 20, x.shape))
+    b.add_wall(Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), name="floor"))
+    b.add_geometry(paddle, radius=0.5 * D,
+                   motion=b.add_motion(Rotation(center=(c, c, 0.0), omega=30.0, axis=(0.0, 0.0, 1.0))))
+    return b.finalize((-3 * D, -3 * D, -D), (9 * D, 9 * D, 10 * D))
+
+
+def test_kernels_agree_with_moving_geometry():
+    """A turning paddle stirs the heap: both kernels give the same trajectory to round-off
+    (geometry velocity, contact with moving particles, rebuilds flagged by geometry motion)."""
+    model = _paddle_bed()
+    a, sa = _run(model, "serial", 400)
+    b, sb = _run(model, "parallel", 400)
+    assert sa.nl.builds[None] > 2
+    moved = np.abs(a["x"] - model.x).max()
+    assert moved > 0.2 * D                              # the paddle did push grains
+    scale = np.abs(a["v"]).max()
+    assert np.abs(a["v"] - b["v"]).max() < 1e-8 * scale
+    assert np.abs(a["x"] - b["x"]).max() < 1e-11
+    np.testing.assert_allclose(sb.x.to_numpy()[sb.n:], sa.x.to_numpy()[sa.n:], rtol=0, atol=1e-15)
+
+
 @pytest.mark.parametrize("kernel", ["serial", "parallel"])
 def test_verlet_list_misses_no_contact_between_rebuilds(bed, kernel):
     from ssf_taichi.engine import Simulation

@@ -397,14 +397,19 @@ MUTANTS: tuple[Mutant, ...] = (
       "s.x[self.n + g] = p0",
       "s.x[self.n + g] = p1",
       "geometry particles placed at their position at t + dt instead of t"),
+    M("engine.parallel_geometry_lags", E,
+      "self._set_poses(t + dt, dt)",
+      "self._set_poses(t, dt)",
+      "parallel kernel: geometry moved on to the poses of the step just taken, so it lags the "
+      "grains by one step"),
     # ---------------------------------------------------------------- integrator and gravity
     M("integrators.kick_sign", I,
       "vn = s.v[i] + a * dt",
       "vn = s.v[i] - a * dt",
       "leap-frog velocity update subtracts F/m dt"),
     M("integrators.drift_old_velocity", I,
-      "s.v[i] = vn\n            xn = s.x[i] + vn * dt",
-      "xn = s.x[i] + s.v[i] * dt\n            s.v[i] = vn",
+      "s.v[i] = vn\n        xn = s.x[i] + vn * dt",
+      "xn = s.x[i] + s.v[i] * dt\n        s.v[i] = vn",
       "position advanced with the old v(t - dt/2) (explicit Euler) instead of v(t + dt/2); not "
       "equivalent because s.v[i] is read before it is overwritten"),
     M("integrators.spin_sign", I,
@@ -457,6 +462,11 @@ MUTANTS: tuple[Mutant, ...] = (
       "if i < j:\n            cut = s.radius[i] + s.radius[j]",
       "parallel kernel: the reverse list omits pairs within the skin, so their reaction is lost "
       "once they touch"),
+    M("neighbours.slot_padded", NB,
+      "return self.off[i] + k",
+      "return i * self.cap + k",
+      "parallel kernel: pair forces stored at padded slots while the reverse list holds compact "
+      "ones, so reactions are gathered from the wrong pairs"),
     # ---------------------------------------------------------------- heat
     M("heat.alpha_slope_sign", H,
       "ti.f64(self._a0) + ti.f64(self._slope) *",
