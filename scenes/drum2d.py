@@ -33,6 +33,8 @@ PARAMS = [
     Param("rpm", 0.5, "rpm", "rotation speed (thesis 0.5, 2, 5)", lo=-200.0, hi=200.0),
     Param("baffles", "none", "-", "four straight baffles", choices=("none", "small", "large")),
     Param("baffle_length", 0.0, "m", "baffle length; 0 = 0.05 (small) / 0.10 (large)", lo=0.0, hi=1.5),
+    Param("baffle_spacing", 0.5, "d", "distance of neighbouring baffle particles in grain diameters: "
+          "the plates' roughness (bumps of 0.067 d at 0.5, 0.5 d at 1.0)", lo=0.1, hi=1.0),
     Param("n_particles", 0, "-", "number of grains; 0 = thesis count for (diameter, fill)", lo=0, hi=200000),
     Param("init_file", "", "-", "CSV/NPZ particle file (x, y=vertical, radius[, vx, vy][, tag]) instead of fill-and-settle"),
     Param("settle_time", 1.0, "s", "maximum settling time before rotation starts", lo=0.0, hi=20.0),
@@ -74,7 +76,7 @@ def build(p, ctx):
         raise SSFInputError(f"baffle_length = {blen} m must be < drum radius {R} m")
     b, (lo, hi) = drum_model(2, mat, D, n, omega, baffle=p["baffles"], baffle_height=blen,
                              seed=ctx.seed, settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
-                             init_file=p["init_file"] or None)
+                             init_file=p["init_file"] or None, baffle_spacing=p["baffle_spacing"])
     if p["store_trajectory"]:
         b.add_module(TrajectoryRecorder(p["store_trajectory"]))
     model = b.finalize(lo, hi)

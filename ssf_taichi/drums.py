@@ -67,20 +67,22 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
                baffle_height: float = 0.0, n_baffles: int = 4, L: float | None = None,
                incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
                settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
-               init_file: str | None = None, unsafe: bool = False, initial: dict | None = None):
+               init_file: str | None = None, unsafe: bool = False, initial: dict | None = None,
+               baffle_spacing: float = 0.5):
     """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
     positions in the drum frame) or `initial` (dict x[, v] from our own run, e.g.
-    settle.premix) replaces the fill-and-settle procedure."""
+    settle.premix) replaces the fill-and-settle procedure; `baffle_spacing`: distance of
+    neighbouring baffle particles in grain diameters (baffles.py)."""
     R = D / 2
     d = material.d_p
     rng = np.random.default_rng(seed)
     inc = math.radians(incline_deg)
     if dim == 2:
-        geom = baffles.straight_2d(R, n_baffles, baffle_height, d) if baffle != "none" else np.zeros((0, 2))
+        geom = baffles.straight_2d(R, n_baffles, baffle_height, d, baffle_spacing) if baffle != "none" else np.zeros((0, 2))
     elif baffle == "straight":
-        geom = baffles.straight_3d(R, L, n_baffles, baffle_height, d)
+        geom = baffles.straight_3d(R, L, n_baffles, baffle_height, d, baffle_spacing)
     elif baffle == "curved":
-        geom = baffles.curved_3d(R, L, n_baffles, baffle_height, d)
+        geom = baffles.curved_3d(R, L, n_baffles, baffle_height, d, spacing=baffle_spacing)
     else:
         geom = np.zeros((0, 3))
     gr = np.full(len(geom), 0.5 * d)

@@ -41,3 +41,21 @@ def test_curved_3d_turns_a_quarter_turn_over_the_length():
     outer = x[np.isclose(_polar(x)[0], R - D_P / 2)]
     outer = outer[np.argsort(outer[:, 1])]
     assert np.linalg.norm(np.diff(outer, axis=0), axis=1).max() <= 0.5 * D_P + 1e-9
+
+
+def test_drum2d_baffle_spacing_sets_the_plate_roughness(ti_cpu):
+    """The scene's baffle_spacing reaches the plates: neighbours along a plate sit that many
+    grain diameters apart, over the same extent (a rougher plate, not a shorter one)."""
+    from ssf_taichi.scene import Context, load_scene, resolve_params
+    scene = load_scene("drum2d")
+    out = {}
+    for sp in (0.25, 1.0):
+        p = resolve_params(scene, {"n_particles": 60, "diameter": 0.15, "baffles": "small",
+                                   "baffle_length": 0.03, "settle_time": 0.05, "baffle_spacing": sp})
+        g = np.asarray(scene.build(p, Context(log=lambda s: None)).model.geom_ref)
+        plate = g[np.isclose(g[:, 0], 0.0, atol=1e-9) & (g[:, 1] > 0)]
+        out[sp] = np.sort(plate[:, 1])
+    d = 4.9e-3
+    assert np.diff(out[1.0]).max() <= 1.0 * d + 1e-12 and np.diff(out[1.0]).min() > 0.75 * d
+    assert np.diff(out[0.25]).max() <= 0.25 * d + 1e-12
+    assert np.isclose(out[0.25].max(), out[1.0].max()) and np.isclose(out[0.25].min(), out[1.0].min())
