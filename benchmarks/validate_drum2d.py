@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import threading
 import time
 from pathlib import Path
 
@@ -134,16 +133,9 @@ def budget_of(study: str, thesis, a) -> float:
 
 
 def run_all(a, out: Path):
-    from ssf_taichi.sweep import HeldAbove, _client, run_sweep
-    studies = [s for s in ORDER if s in a.studies]
-    client, cluster = (None, None)
-    address = a.scheduler
-    if address is None:
-        client, cluster = _client(None, a.workers)
-        address = cluster.scheduler_address
-    errors = []
-
-    def one(study):
+    from ssf_taichi.sweep import HeldAbove, run_sweeps
+    jobs = []
+    for study in [s for s in ORDER if s in a.studies]:
         key, cases, fixed = STUDIES[study]
         fixed = dict(fixed)
         if study != "rpm" and study != "large_rpm":
@@ -161,28 +153,11 @@ def run_all(a, out: Path):
         def priority(params, seed, key=key, rank=rank, values=[str(v) for _l, v, _t in cases]):
             return -1000 * seed - 10 * rank - values.index(str(params[key]))
 
-        seeds = 1 if study == "large_rpm" else a.seeds
-        try:
-            run_sweep("drum2d", {key: [str(v) for _l, v, _t in cases]}, fixed=fixed, seeds=seeds,
-                      out_dir=out / study, scheduler=address, progress=False, options=options,
-                      log=lambda s, study=study: print(f"[{study}] {s}", flush=True), first_seed=a.seed,
-                      priority=priority)
-        except Exception as e:  # noqa: BLE001 - report, let the other studies finish
-            errors.append(f"{study}: {type(e).__name__}: {e}")
-
-    threads = [threading.Thread(target=one, args=(s,), daemon=True) for s in studies]
-    try:
-        for t in threads:    # submitted in ORDER, so equal priorities keep that order too
-            t.start()
-            time.sleep(1.0)
-        for t in threads:
-            t.join()
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
-    for e in errors:
+        jobs.append(dict(scene="drum2d", grid={key: [str(v) for _l, v, _t in cases]}, fixed=fixed,
+                         seeds=1 if study == "large_rpm" else a.seeds, out_dir=out / study,
+                         progress=False, options=options, first_seed=a.seed, priority=priority,
+                         log=lambda s, study=study: print(f"[{study}] {s}", flush=True)))
+    for e in run_sweeps(jobs, workers=a.workers, scheduler=a.scheduler):
         print("error:", e)
 
 
@@ -227,7 +202,8 @@ def report(a, out: Path) -> dict:
         agg = row(label, study, key, value, 3.0)
         show(label, agg, 3.0)
         if agg:
-            ang_rpm.append((agg["rpm"], agg["angle_mean"], agg["angle_sd"], agg["mixing_mean"], agg["mixing_sd"]))
+            ang_rpm.append((agg["rpm"], agg["angle_mean"], agg["angle_sd"], agg["mixing_mean"], agg["mixing_sd"],
+                            agg["seeds"]))
     print("\nfriction cap (reference case)")
     print(hdr)
     show("cap mu |F_n| (thesis)", row("cap mu |F_n| (thesis)", "fill", "fill", 0.33, 3.0), 3.0)
@@ -256,6 +232,7 @@ def plot_rpm(rows, path: Path):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
     rows = sorted(rows)
     rpm = np.array([r[0] for r in rows])
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(8.5, 3.4), constrained_layout=True)
@@ -272,7 +249,13 @@ def plot_rpm(rows, path: Path):
     a2.set_xlabel("rpm")
     a2.set_ylabel("mixing time (rotations to S = 0.9)")
     a2.legend(fontsize=8)
-    fig.suptitle("2D drum D 0.3 m, fill 0.33: surface angle and mixing vs rpm", fontsize=10)
+    for ax in (a1, a2):   # ticks at the rpm run, plain numbers (no 3 x 10^0 minor labels)
+        ax.set_xticks(rpm)
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    n_seeds = sorted({r[5] for r in rows}) if len(rows[0]) > 5 else None
+    note = f" (seeds per point: {', '.join(map(str, n_seeds))})" if n_seeds else ""
+    fig.suptitle("2D drum D 0.3 m, fill 0.33: surface angle and mixing vs rpm, mean +- sd" + note, fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

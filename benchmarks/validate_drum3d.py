@@ -10,7 +10,8 @@ section 4) against Table 3.I (simulation / experiment: 4e-5 / 7e-5 m^2/rev witho
 122 / 28), the mean radial entropy and, for curved baffles, the rotations to S = 0.9 of the
 slice entropy (thesis: about 3). Each case's axial profiles are plotted as Fig. 3.6 in its run
 folder (plots/axial_profiles.png). The runs are one sweep (resumable: a killed or interrupted
-run continues from its checkpoint, so the ~1 h per rotation per run can span sessions).
+run continues from its checkpoint, so the ~1 h per rotation per run can span sessions). All
+cases share one dask cluster (--workers runs side by side, one Taichi thread each).
 
     python benchmarks/validate_drum3d.py --rotations 5 --workers 2
     python benchmarks/validate_drum3d.py --report
@@ -32,13 +33,20 @@ CASES = {
 
 
 def run(a, out: Path):
-    from ssf_taichi.sweep import run_sweep
-    for name in a.cases:
+    """All cases at once on one cluster (--workers runs side by side), the thesis' Table 3.I
+    cases (none, straight) first."""
+    from ssf_taichi.sweep import run_sweeps
+    jobs = []
+    for rank, name in enumerate(a.cases):
         fixed, _d, _n = CASES[name]
-        run_sweep("drum3d", {"baffles": [fixed["baffles"]]}, fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"]},
-                  seeds=1, rotations=a.rotations, out_dir=out / name, workers=a.workers, frames=a.frames,
-                  progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
-                  options=lambda p: dict(checkpoint_every_s=300.0))
+        jobs.append(dict(scene="drum3d", grid={"baffles": [fixed["baffles"]]},
+                         fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"]},
+                         seeds=1, rotations=a.rotations, out_dir=out / name, frames=a.frames,
+                         progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
+                         options=lambda p: dict(checkpoint_every_s=300.0),
+                         priority=lambda p, seed, rank=rank: -rank))
+    for e in run_sweeps(jobs, workers=a.workers):
+        print("error:", e)
 
 
 def report(a, out: Path):

@@ -33,6 +33,10 @@ Contract
       (optional): dask runs the higher numbers first (several sweeps on one scheduler share
       the queue, so a driver can run every case's first seed before any second seed).
       Returns dict(runs=[row, ...] in plan order, csv=Path, skipped=int, plots=[Path], out=Path).
+  `run_sweeps(jobs, workers=None, scheduler=None) -> list[str]` runs several sweeps (each a dict
+      of run_sweep keyword arguments, without `scheduler`) at once on one cluster (a LocalCluster
+      of `workers` processes, or the given scheduler), so their runs share the queue and their
+      priorities; returns the errors of sweeps that raised (the others still finish).
   Outputs in out_dir (default outputs/sweep-<scene>-<hash of the sweep's definition>, so the
   same command finds its earlier runs):
       sweep.csv   one row per run: run, the swept keys, seed, status, every scalar result of
@@ -323,6 +327,35 @@ def _client(scheduler, workers):
                            silence_logs=logging.ERROR, env={"TI_CPU_MAX_NUM_THREADS": "1",
                                                             "ENABLE_TAICHI_HEADER_PRINT": "0"})
     return Client(cluster), cluster
+
+
+def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = None) -> list:
+    client, cluster = (None, None)
+    address = scheduler
+    if address is None:
+        client, cluster = _client(None, workers)
+        address = cluster.scheduler_address
+    errors = []
+
+    def one(job):
+        try:
+            run_sweep(**dict(job, scheduler=address))
+        except Exception as e:  # noqa: BLE001 - report, let the other sweeps finish
+            errors.append(f"{job.get('out_dir')}: {type(e).__name__}: {e}")
+
+    threads = [threading.Thread(target=one, args=(j,), daemon=True) for j in jobs]
+    try:
+        for t in threads:    # submitted in order, so equal priorities keep that order too
+            t.start()
+            time.sleep(1.0)
+        for t in threads:
+            t.join()
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    return errors
 
 
 def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1, rotations: float | None = None,

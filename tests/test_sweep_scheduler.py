@@ -70,3 +70,18 @@ def test_sweep_on_running_scheduler(dask_cluster, tmp_path):
     for r, n in zip(rows, (3, 5)):
         s = json.loads((out / r["folder"] / "summary.json").read_text())
         assert s["particles"] == n and s["status"] == "completed"
+
+
+def test_several_sweeps_share_one_scheduler(dask_cluster, tmp_path):
+    """run_sweeps: two sweeps run on one scheduler and both finish; a third with a bad key
+    comes back as an error naming its folder, without stopping the others."""
+    from ssf_taichi.sweep import run_sweeps
+    jobs = [dict(scene=SCENE, grid={"n": [str(n)]}, duration_s=0.001, out_dir=tmp_path / f"s{n}",
+                 progress=False, log=lambda s: None) for n in (3, 4)]
+    jobs.append(dict(scene=SCENE, grid={"no_such_key": ["1"]}, duration_s=0.001, out_dir=tmp_path / "bad",
+                     progress=False, log=lambda s: None))
+    errors = run_sweeps(jobs, scheduler=dask_cluster)
+    assert len(errors) == 1 and "bad" in errors[0] and "no_such_key" in errors[0]
+    for n in (3, 4):
+        s = json.loads((tmp_path / f"s{n}" / "runs" / f"n={n}_seed0" / "summary.json").read_text())
+        assert s["status"] == "completed" and s["particles"] == n
