@@ -31,7 +31,10 @@ Contract
       `metrics_every_s`, `stop_when` (picklable: it runs on the worker; `HeldAbove` ends a run
       once a metric has stayed above a threshold for a while). `priority(params, seed) -> number`
       (optional): dask runs the higher numbers first (several sweeps on one scheduler share
-      the queue, so a driver can run every case's first seed before any second seed).
+      the queue, so a driver can run every case's first seed before any second seed). Runs
+      are submitted in priority order: dask hands the first few straight to idle workers and
+      queues the rest by priority, so runs of a sweep submitted later overtake every queued
+      run but not the few already handed out).
       Returns dict(runs=[row, ...] in plan order, csv=Path, skipped=int, plots=[Path], out=Path).
   `run_sweeps(jobs, workers=None, scheduler=None) -> list[str]` runs several sweeps (each a dict
       of run_sweep keyword arguments, without `scheduler`) at once on one cluster (a LocalCluster
@@ -415,6 +418,8 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
                     shutil.rmtree(old, ignore_errors=True)
                     folder.rename(old)
             client, cluster = _client(scheduler, workers)
+            if priority is not None:   # the first runs reach idle workers before dask queues the rest
+                todo = sorted(todo, key=lambda sp: -priority(sp.resolved, sp.seed))
             futs = {client.submit(run_one, scene, sp.params, sp.seed, extra[sp.name][0], extra[sp.name][1],
                                   str((runs_dir / sp.name).resolve()), frames, precision, extra[sp.name][2],
                                   sp.name in resume, pure=False,

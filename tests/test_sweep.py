@@ -111,3 +111,14 @@ def test_a_parameter_added_since_a_run_counts_at_its_default():
     assert not spec.same_parameters({**old, "k": 2})
     other, = plan(SCENE, {"k": ["1"]}, fixed={"n": "7"})
     assert not other.same_parameters(old)
+
+
+def test_runs_go_in_priority_order(tmp_path):
+    """One worker, four runs whose priority rises with k: they run k = 3, 2, 1, 0 (plan order
+    is 0..3), whatever dask hands out before it starts queueing."""
+    from ssf_taichi.sweep import run_sweep
+    out = tmp_path / "p"
+    run_sweep(SCENE, {"k": ["0", "1", "2", "3"]}, duration_s=0.002, out_dir=out, workers=1,
+              progress=False, log=lambda s: None, priority=lambda p, seed: p["k"])
+    done = {k: (out / "runs" / f"k={k}_seed0" / "summary.json").stat().st_mtime_ns for k in range(4)}
+    assert sorted(done, key=done.get) == [3, 2, 1, 0]
