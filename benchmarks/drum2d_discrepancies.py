@@ -13,6 +13,11 @@ without rerunning the DEM:
   colours   the two layers split at mid-height of the bed (equal depth) instead of by count;
   region    (baffled drums) only grains farther than the baffle length from the mantle, i.e.
             outside the ring the baffles sweep;
+  flowing   the flowing layer over the rotation from 0.25 to 1.25 (ssf_taichi.analysis.
+            flowing_layer: grains carried back against the rotation): the mean fraction of
+            grains in it, passes through it per grain and rotation, the fraction of grains that
+            never entered it, and the rate at which the grains within 2 d of the mantle turn,
+            in units of the drum's (1: the bed turns with the wall; < 1: it slips along it);
 and the occupied cells and grains per cell of each grid. The run's own mixing time (ours) is the
 first row; each row is the mixing time in rotations to S = 0.9 (interpolated, None = not
 reached) and S after 1 and 2 rotations.
@@ -30,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from ssf_taichi.analysis import entropy_cell_size_2d, entropy_of_mixing, mixing_time
+from ssf_taichi.analysis.flowing_layer import FlowingLayer
 from ssf_taichi.constants import MIXED_ENTROPY, PACKING_2D
 
 
@@ -59,6 +65,8 @@ def study(run: Path) -> dict:
     rows = {k: [] for k in variants}
     rot = []
     x0 = None
+    omega = rpm * 2 * math.pi / 60
+    layer = FlowingLayer(omega, R, 2 * d)
     for _a, _b, t, xb, _v in tr.blocks(velocities=False):
         for k in range(len(t)):
             x = xb[k]
@@ -69,6 +77,8 @@ def study(run: Path) -> dict:
                 tag_h = (z >= mid).astype(int)
                 occ = {name: _occupancy(x0, v["cell"], v.get("origin", x0.min(0))) for name, v in variants.items()}
             rot.append(t[k] * rpm / 60.0)
+            if 0.25 <= rot[-1] <= 1.25 + 1e-9:
+                layer.add(float(t[k]), x)
             for name, v in variants.items():
                 tg = tag_h if v.get("recolour") else tag
                 mask = None
@@ -84,7 +94,7 @@ def study(run: Path) -> dict:
                          S2=float(np.interp(2.0, rot, S)) if rot.max() >= 2 else None,
                          cells=occ[name][0], per_cell=occ[name][1], cell_m=variants[name]["cell"])
     return dict(run=str(run), rpm=rpm, n=len(tag), own=s["results"].get("mixing_time_rotations"),
-                upper_fraction_by_height=float(tag_h.mean()), variants=out)
+                upper_fraction_by_height=float(tag_h.mean()), variants=out, flowing=layer.result())
 
 
 def main(argv=None):
@@ -104,6 +114,11 @@ def main(argv=None):
             s2 = f"{v['S2']:.3f}" if v["S2"] is not None else "-"
             print(f"  {name:<38} {100 * v['cell_m']:>9.2f} {v['cells']:>6} {v['per_cell']:>8.1f} {mt:>12} "
                   f"{v['S1']:>6.3f} {s2:>6}")
+        fl = st["flowing"]
+        print(f"  flowing layer, rotation 0.25-1.25: {100 * fl['flowing_fraction']:.1f} % of the grains in it, "
+              f"{fl['passes_per_rotation']:.2f} passes per grain and rotation, "
+              f"{100 * fl['core_fraction']:.1f} % never in it; grains at the wall turn at "
+              f"{fl['wall_rate']:.2f} of the drum's rate ({fl['intervals']} intervals)")
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2, default=float))
 

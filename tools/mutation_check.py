@@ -126,6 +126,7 @@ MX, PE = "ssf_taichi/mixer.py", "ssf_taichi/analysis/pept.py"
 TP, DA = "ssf_taichi/twophase/solver.py", "ssf_taichi/twophase/darcy.py"
 TG, TPA, TM = "ssf_taichi/twophase/grid.py", "ssf_taichi/twophase/params.py", "ssf_taichi/twophase/module.py"
 SU, MO2, SA = "ssf_taichi/analysis/surface.py", "ssf_taichi/analysis/moisture.py", "ssf_taichi/modules/sampling.py"
+FLL = "ssf_taichi/analysis/flowing_layer.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -771,6 +772,15 @@ MUTANTS: tuple[Mutant, ...] = (
       "swap = (dP > 0) | ((dP == 0) & (kf[fa] == HEADSPACE))",
       "faces oriented uphill: the gas runs from low to high pressure"),
     # ---------------------------------------------------------------- read-outs of ch. 2 and ch. 5
+    M("flowing_layer.rotation_sense", FLL,
+      "cross = r_prev[:, 0] * r[:, 1] - r_prev[:, 1] * r[:, 0]",
+      "cross = r_prev[:, 1] * r[:, 0] - r_prev[:, 0] * r[:, 1]",
+      "the angular rate of a grain read with the wrong sign: a bed turning as a solid body "
+      "reads as flowing back"),
+    M("flowing_layer.entries_every_interval", FLL,
+      "self._entries += enter",
+      "self._entries += self._state | enter",
+      "passes through the layer counted once per interval spent in it, not once per entry"),
     M("surface.sense_of_rotation_ignored", SU,
       "* (1.0 if omega_sign >= 0 else -1.0)",
       "* (1.0 if omega_sign >= 0 else 1.0)",
