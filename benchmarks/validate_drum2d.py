@@ -253,9 +253,9 @@ def plot_rpm(rows, path: Path):
         ax.set_xticks(rpm)
         ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
         ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    n_seeds = sorted({r[5] for r in rows}) if len(rows[0]) > 5 else None
-    note = f" (seeds per point: {', '.join(map(str, n_seeds))})" if n_seeds else ""
-    fig.suptitle("2D drum D 0.3 m, fill 0.33: surface angle and mixing vs rpm, mean +- sd" + note, fontsize=10)
+    n_seeds = ", ".join(map(str, sorted({r[5] for r in rows})))
+    fig.suptitle(f"2D drum D 0.3 m, fill 0.33: surface angle and mixing vs rpm, mean +- sd (seeds per "
+                 f"point: {n_seeds})", fontsize=10)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -288,6 +288,12 @@ class Simulation:
         self.nl.build(True)
 
     @ti.kernel
+    def _geometry_kernel(self, t: ti.f64, dt: ti.f64):
+        """Geometry particles to time t (the parallel kernel's steps leave them at the next
+        step's time)."""
+        self._move_geometry(t, dt)
+
+    @ti.kernel
     def _step_parallel(self, t: ti.f64, dt: ti.f64):
         """One step in two parallel loops (each loop costs a thread-pool round trip, ~50-100 us
         with 2 CPU threads, a launch on a GPU): forces grain by grain (every per-grain term),

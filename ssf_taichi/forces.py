@@ -10,8 +10,8 @@ Contract: a force term is a `@ti.data_oriented` object with
     distance, contacts with tangential slip, of them in the viscous branch) of grain i, for the
     diagnostics pass only (never in the step),
   - `dt_limit(material)` (s or None): a bound on the DEM step this term's stiffness imposes,
-  - `per_grain` (bool) with `add_grain(i, t, dt)` and `finish_grain(i)` (`@ti.func`s): the same
-    forces one grain at a time, writing only grain i's own entries (and slots it owns), for the
+  - `per_grain` (bool; `PerGrainTerm` sets it) with `add_grain(i, t, dt)` and `finish_grain(i)`
+    (`@ti.func`s): the same forces one grain at a time, writing only grain i's own entries (and slots it owns), for the
     parallel kernel's fused loops (`add_grain` in the force loop, `finish_grain` in the
     integration loop, after every `add_grain`); terms without it keep their own loop there.
 The Simulation sums a compile-time list of terms; a physics module adds its own terms through
@@ -49,7 +49,22 @@ class ForceTerm:
 
 
 @ti.data_oriented
-class _ContactTerm(ForceTerm):
+class PerGrainTerm(ForceTerm):
+    """A term that computes grain by grain (`add_grain`); `apply` is its own loop over them."""
+    per_grain = True
+
+    @ti.func
+    def finish_grain(self, i):
+        pass
+
+    @ti.func
+    def apply(self, t, dt):
+        for i in range(self.s.n):
+            self.add_grain(i, t, dt)
+
+
+@ti.data_oriented
+class _ContactTerm(PerGrainTerm):
     """Shared contact evaluation: normal spring-dashpot plus regularised Coulomb friction."""
     has_stats = True
     track_overlap = True
@@ -103,21 +118,10 @@ class _ContactTerm(ForceTerm):
         if ti.static(self.track_overlap):
             s.ov_track[i] = ti.max(s.ov_track[i], ov)
 
-    per_grain = True
-
     @ti.func
     def add_grain(self, i, t, dt):
         fi, tqi, ov, _nt, _nv = self.scan(i, t, dt)
         self.add_to_grain(i, fi, tqi, ov)
-
-    @ti.func
-    def finish_grain(self, i):
-        pass
-
-    @ti.func
-    def apply(self, t, dt):
-        for i in range(self.s.n):
-            self.add_grain(i, t, dt)
 
     @ti.func
     def stats(self, i, t, dt):
@@ -394,11 +398,10 @@ class WallContacts(_ContactTerm):
 
 
 @ti.data_oriented
-class ExternalForce(ForceTerm):
+class ExternalForce(PerGrainTerm):
     """A per-grain force field `f_ext` (N, dim) in N that a module or the user writes (e.g. gas
     drag); added every step. `set(f)` writes it from numpy."""
     name = "external"
-    per_grain = True
 
     def bind(self, sim):
         super().bind(sim)
@@ -414,12 +417,3 @@ class ExternalForce(ForceTerm):
     @ti.func
     def add_grain(self, i, t, dt):
         self.s.f[i] = self.s.f[i] + self.f_ext[i]
-
-    @ti.func
-    def finish_grain(self, i):
-        pass
-
-    @ti.func
-    def apply(self, t, dt):
-        for i in range(self.s.n):
-            self.add_grain(i, t, dt)

@@ -64,8 +64,8 @@ class LeapFrog:
             sim._step_fused(sim.t, sim.dt, n)
             sim.step_count += n
         else:
-            # each step leaves the geometry at the next step's time; bring it to t first
-            sim._rebuild_kernel(sim.t, sim.dt, 1)
+            if sim.ng:   # each step leaves the geometry at the next step's time; bring it to t
+                sim._geometry_kernel(sim.t, sim.dt)
             for _ in range(n):
                 if sim.nl.rebuild[None]:
                     sim._rebuild_kernel(sim.t, sim.dt, 0)
