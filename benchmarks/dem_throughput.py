@@ -5,6 +5,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
   drum2d     the thesis' 2D drum, D 0.3 m, fill 0.33, N = 1137, 5 rpm: steps/s,
   box3d N    settled dense 3D box beds of N grains: particle-steps/s (grains x steps / s),
              ns per particle-step, bytes per grain, neighbour-list builds per 1000 steps,
+  order      a settled box as poured, shuffled (the memory order a mixing bed reaches), and
+             shuffled with the engine's periodic reordering by cell (--order-study N ...),
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
@@ -17,6 +19,7 @@ Particle-steps count grains only; geometry particles (baffles) are reported sepa
     python benchmarks/dem_throughput.py --sizes 10000 36000 100000 1000000 --precision f32
     python benchmarks/dem_throughput.py --drum3d --breakdown --sizes
     python benchmarks/dem_throughput.py --arch cuda --sizes 100000 1000000
+    python benchmarks/dem_throughput.py --no-drum2d --sizes --order-study 13000 36000 100000 --kernels serial
 Targets (2-core CPU): drum2d >= 2e4 steps/s; cost per particle-step flat within 20 % from 1e4
 to 1e6 grains, 1e6 grains in 2 GB; thesis drum3d <= 20 min per rotation; mixer case 1 <= 10 min per rotation (12 in 2 h); the 36k box against
 LAMMPS is benchmarks/peer_lammps.py.
@@ -67,6 +70,28 @@ def bench_box(n: int, steps: int, settle_time: float, kernels, skin=None) -> lis
         sec = time_steps(sim, steps)
         rows.append(_row(f"box3d N={n}", sim, sec, steps))
         del sim
+    return rows
+
+
+def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
+    """The settled box in the order it was poured, shuffled (the order a mixing drum reaches)
+    without reordering, and shuffled with the engine's reordering by cell (the default)."""
+    import dataclasses
+
+    import numpy as np
+    scene = load_scene("box")
+    p = resolve_params(scene, {"n_particles": n, "settle_time": settle_time, "spacing": 1.01})
+    m = scene.build(p, Context(log=lambda s: None)).model
+    shuffle = np.random.default_rng(0).permutation(m.n_grains)
+    shuffled = dataclasses.replace(m, **{k: getattr(m, k)[shuffle] for k in ("x", "v", "w", "radius", "mass", "tag")})
+    rows = []
+    for k in kernels:
+        for label, model, every in (("poured order, not reordered", m, 0),
+                                    ("shuffled, not reordered", shuffled, 0),
+                                    ("shuffled, reordered (default)", shuffled, None)):
+            sim = Simulation(model, kernel=k, reorder_every=every)
+            rows.append(_row(f"box3d N={n} {label}", sim, time_steps(sim, steps), steps))
+            del sim
     return rows
 
 
@@ -168,6 +193,8 @@ def main(argv=None):
     ap.add_argument("--mixer", action="store_true", help="helical mixer case 1, minutes per rotation")
     ap.add_argument("--mixer-spacing", type=float, nargs="*", default=[None],
                     help="blade particle spacings (mm) to time; default the scene's")
+    ap.add_argument("--order-study", type=int, nargs="*", default=[], metavar="N",
+                    help="box beds of N grains in poured / shuffled / shuffled-and-reordered order")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -177,6 +204,8 @@ def main(argv=None):
             rows.append(bench_drum2d(a.drum_steps if k == "serial" else max(500, a.drum_steps // 5), k, a.skin))
     for n in a.sizes:
         rows += bench_box(n, a.steps, a.settle_time, a.kernels, a.skin)
+    for n in a.order_study:
+        rows += bench_order(n, a.steps, a.settle_time, a.kernels)
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))
@@ -187,10 +216,10 @@ def main(argv=None):
         extra["breakdown_us"] = breakdown()
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "
           f"taichi={'.'.join(map(str, ti.__version__))}")
-    print(f"{'case':<38} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
+    print(f"{'case':<50} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
           f"{'B/grain':>8} {'MB':>7} {'builds/1k':>9}")
     for r in rows:
-        print(f"{r['case']:<38} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
+        print(f"{r['case']:<50} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
               f"{r['ns_per_particle_step']:>13.4g} {r['bytes_per_grain']:>8.0f} {r['mem_MB']:>7.1f} "
               f"{1000 * r['builds'] / max(r['steps'], 1):>9.1f}"
               + (f"   {r['minutes_per_rotation']:.1f} min/rotation (dt {r['dt_s']:.3g} s, "

@@ -62,6 +62,7 @@ SMOKE_TEST = {"set": {"n_particles": 300, "settle_time": 0.3, "store_every": 0.0
 class PeptAnalysis(PhysicsModule):
     """Runs the PEPT-style analysis on the run's stored trajectory at the end."""
     name = "pept"
+    reorderable = True   # reads the recorder's trajectory only
 
     def __init__(self, recorder):
         self.recorder = recorder

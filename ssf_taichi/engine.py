@@ -22,8 +22,13 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     runaway, a particle outside the grid box, grid-cell or neighbour-list overflow; each raises
     `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
+  - every `reorder_every` steps (default REORDER_EVERY from REORDER_ABOVE grains, when every
+    module allows it) the grains are sorted in memory by grid cell (reorder.py); `order` maps
+    memory slots to grain ids and every host read and write goes through it (`state()`,
+    `grain_array()`, `to_ids()` / `to_slots()`, `set_*`, error messages).
 dt is a kernel argument (no recompilation per dt); material coefficients are compile-time
-constants. `state()` returns numpy copies; `compute_forces()` evaluates F and torques only.
+constants. `state()` returns numpy copies in grain-id order; `compute_forces()` evaluates F and
+torques only.
 """
 
 import math
@@ -50,6 +55,13 @@ KERNELS = ("serial", "parallel")
 #: 216 / 271, thesis drum3d 387 / 460: each parallel loop costs a thread-pool round trip of
 #: ~50-100 us with 2 threads, which only large beds repay; GPUs always run the parallel kernel
 PARALLEL_ABOVE = 20000
+#: grains are reordered by grid cell (reorder.py) every REORDER_EVERY steps from this many
+#: grains on (a mixed bed in random order costs 1.35x at 1.3e4 grains, 1.7x at 3.6e4 and 2.5x
+#: at 1e5 per grain-step; below a few thousand grains the arrays stay in the caches anyway)
+REORDER_ABOVE = 4000
+#: steps between reorderings: a grain moves a fraction of a cell in this many steps, and one
+#: reordering costs about as much as 3 steps (numpy sort and a copy of each per-grain field)
+REORDER_EVERY = 1000
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
@@ -76,7 +88,7 @@ class Simulation:
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,
                  skin: float | None = None, neighbour_capacity: int | None = None,
                  geometry_capacity: int | None = None,
-                 track_overlap: bool = True):
+                 track_overlap: bool = True, reorder_every: int | None = None):
         self.model = model
         mat = model.material
         self.material = mat
@@ -112,6 +124,8 @@ class Simulation:
         self.s = s = State(model, real, predicted, self.rotation,
                            mat.velocity_estimate == "predicted_all")
         self.predicted = predicted
+        # memory order of the grains: slot k holds grain order[k] (None: the Model's order)
+        self.order = None
         # flat aliases: modules and analysis read sim.x, sim.radius, ...
         for k in ("x", "v", "f", "radius", "inv_mass", "tag", "w", "tq", "inv_inertia", "v_est",
                   "ov_track"):
@@ -184,6 +198,22 @@ class Simulation:
             self.check_every = max(1, int(round(min(ivs) / self.dt))) if ivs else 1000
         self._guard_trigger = self.schedule.add(EverySteps(self.check_every), lambda sim: sim.check(),
                                                 name="guards")
+        self.reorder_every = self._reorder_interval(reorder_every)
+        self._next_reorder = 0
+
+    def _reorder_interval(self, every) -> int:
+        """Steps between reorderings by cell (0: never): the argument, else REORDER_EVERY from
+        REORDER_ABOVE grains when the grains move and every module allows it."""
+        blocked = [m.name for m in self.model.modules if not getattr(m, "reorderable", False)]
+        if every is None:
+            return REORDER_EVERY if (self.n >= REORDER_ABOVE and not self.frozen and not blocked) else 0
+        if not (isinstance(every, (int, np.integer)) and every >= 0):
+            raise SSFInputError(f"reorder_every must be an integer >= 0 steps (0: never); got {every!r}")
+        if every and (blocked or self.frozen):
+            why = (f"the module(s) {', '.join(blocked)} keep grain indices of their own"
+                   if blocked else "the grains of this run do not move")
+            raise SSFInputError(f"reorder_every = {every}: {why}; allowed: reorder_every = 0")
+        return int(every)
 
     # -- set-up -------------------------------------------------------------------------
     def _make_grid(self, model, rmax):
@@ -410,7 +440,48 @@ class Simulation:
 
     def _steps(self, n: int):
         self._set_step_coefficients()
+        if self.reorder_every and self.step_count >= self._next_reorder:
+            self.reorder()
+            self._next_reorder = self.step_count + self.reorder_every
         self.integrator.steps(n)
+
+    def reorder(self) -> bool:
+        """Sort the grains in memory by grid cell now (reorder.py); returns whether any moved."""
+        from .reorder import cell_order, permute
+        n = self.n
+        if n < 2:
+            return False
+        perm = cell_order(self.s.x.to_numpy()[:n], self.grid)
+        if np.array_equal(perm, np.arange(n)):
+            return False
+        permute(n, perm, self.s.grain_fields())
+        self.order = perm if self.order is None else self.order[perm]
+        self.positions_version += 1
+        self.nl.invalidate()
+        return True
+
+    # -- grain ids <-> memory slots ------------------------------------------------------------
+    def to_ids(self, a: np.ndarray) -> np.ndarray:
+        """An array over the grains in memory order (N, ...) in the Model's order (grain ids)."""
+        if self.order is None:
+            return a
+        out = np.empty_like(a)
+        out[self.order] = a
+        return out
+
+    def to_slots(self, a: np.ndarray) -> np.ndarray:
+        """An array over the grains in the Model's order (N, ...) in memory order."""
+        a = np.asarray(a)
+        return a if self.order is None else a[self.order]
+
+    def grain_array(self, fld) -> np.ndarray:
+        """Numpy copy of a per-grain field's grain entries (N, ...) in the Model's order."""
+        return self.to_ids(fld.to_numpy()[:self.n])
+
+    def grain_id(self, i: int) -> int:
+        """The grain id (Model index) of memory slot i; geometry particles (i >= N) keep theirs."""
+        i = int(i)
+        return int(self.order[i]) if (self.order is not None and 0 <= i < self.n) else i
 
     def advance(self, n_steps: int, check: bool = True):
         """Integrate n_steps steps, running module updates and guards on their triggers."""
@@ -436,20 +507,20 @@ class Simulation:
         if out >= 0:
             xo = self.x[out]
             raise SimulationError(f"a particle left the domain box {self.model.lo}..{self.model.hi} m "
-                                  f"(position {[round(float(c), 5) for c in xo]})", step, t, int(out))
+                                  f"(position {[round(float(c), 5) for c in xo]})", step, t, self.grain_id(out))
         cell = self.grid.overflow_cell[None]
         if cell >= 0:
             first = self.grid.start[cell]
             raise SimulationError(
                 f"grid cell {cell} holds {self.grid.count[cell]} particles, above its capacity "
                 f"{self.grid.capacity} (grid_cell_capacity): particles are crushed together",
-                step, t, int(self.grid.sorted[first]))
+                step, t, self.grain_id(self.grid.sorted[first]))
         nover = self.nl.overflow[None]
         if nover >= 0:
             raise SimulationError(
                 f"a grain has more neighbours within the skin than neighbour_capacity = "
                 f"{self.nl.cap} (pairs) / {self.nl.gcap} (geometry) allow: particles are crushed "
-                "together, or pass a larger neighbour_capacity / geometry_capacity", step, t, int(nover))
+                "together, or pass a larger neighbour_capacity / geometry_capacity", step, t, self.grain_id(nover))
         if self.frozen:
             self.last_diag = dict(step=step, kinetic_energy_J=0.0, max_overlap_rel=0.0,
                                   max_speed_m_s=0.0, tangential_contacts=0, viscous_contacts=0)
@@ -458,18 +529,18 @@ class Simulation:
         self._diagnose(t, self.dt)
         nan = self.nan_idx[None]
         if nan >= 0:
-            raise SimulationError("position or velocity became NaN/inf; reduce dt", step, t, int(nan))
+            raise SimulationError("position or velocity became NaN/inf; reduce dt", step, t, self.grain_id(nan))
         ov = self.max_ov[None]
         if ov > self.overlap_limit:
             raise SimulationError(f"overlap {ov:.3f} of the contact distance exceeds overlap_limit "
                                   f"{self.overlap_limit} (stiffness too low or impact too fast)",
-                                  step, t, int(self.max_ov_idx[None]))
+                                  step, t, self.grain_id(self.max_ov_idx[None]))
         ke = self.ke[None]
         if ke > self.energy_limit_J:
             raise SimulationError(f"kinetic energy {ke:.4g} J exceeds the runaway limit "
                                   f"{self.energy_limit_J:.4g} J: the integration is unstable "
                                   "(the particle named is the fastest)",
-                                  step, t, int(self.vmax_idx[None]))
+                                  step, t, self.grain_id(self.vmax_idx[None]))
         self.last_diag = dict(step=step, kinetic_energy_J=ke, max_overlap_rel=ov,
                               max_speed_m_s=math.sqrt(self.vmax2[None]),
                               tangential_contacts=int(self.n_tan[None]),
@@ -496,18 +567,18 @@ class Simulation:
             self.nl.invalidate()
         self._set_step_coefficients()
         self._forces_kernel(self.t, self.dt)
-        out = dict(f=self.s.f.to_numpy()[:self.n])
+        out = dict(f=self.grain_array(self.s.f))
         if self.rotation:
-            out["tq"] = self.s.tq.to_numpy()[:self.n]
+            out["tq"] = self.grain_array(self.s.tq)
         return out
 
     def state(self) -> dict:
         """Numpy copies: x (N, dim) m, v (N, dim) m/s, tag (N,), w spins, geometry positions."""
         n, s = self.n, self.s
-        out = dict(x=s.x.to_numpy()[:n], v=s.v.to_numpy()[:n],
-                   radius=s.radius.to_numpy()[:n], tag=s.tag.to_numpy()[:n])
+        g = self.grain_array
+        out = dict(x=g(s.x), v=g(s.v), radius=g(s.radius), tag=g(s.tag))
         if self.rotation:
-            w = s.w.to_numpy()[:n]
+            w = g(s.w)
             out["w"] = w[:, 0] if self.dim == 2 else w
         if self.ng:
             xa = s.x.to_numpy()
@@ -517,19 +588,19 @@ class Simulation:
 
     def set_tags(self, tags: np.ndarray):
         t = self.s.tag.to_numpy()
-        t[:self.n] = tags
+        t[:self.n] = self.to_slots(tags)
         self.s.tag.from_numpy(t)
 
     def set_velocities(self, v: np.ndarray, w=None):
         s = self.s
         va = s.v.to_numpy()
-        va[:self.n] = v
+        va[:self.n] = self.to_slots(v)
         s.v.from_numpy(va)
         if s.predicted:
             s.v_est.from_numpy(va[:max(self.n, 1)])
         if self.rotation and w is not None:
             wa = s.w.to_numpy()
-            wa[:self.n] = np.asarray(w).reshape(self.n, self.spin_n)
+            wa[:self.n] = self.to_slots(np.asarray(w).reshape(self.n, self.spin_n))
             s.w.from_numpy(wa)
             if s.predict_tangential:
                 s.w_est.from_numpy(wa)
@@ -537,7 +608,7 @@ class Simulation:
     def set_positions(self, x, geom_x=None):
         """Replace grain positions (N, dim) m (and geometry positions (G, dim) if given)."""
         xa = self.s.x.to_numpy()
-        xa[:self.n] = np.asarray(x, float).reshape(self.n, self.dim)
+        xa[:self.n] = self.to_slots(np.asarray(x, float).reshape(self.n, self.dim))
         if geom_x is not None and self.ng:
             xa[self.n:self.n + self.ng] = geom_x
         self.s.x.from_numpy(xa)
@@ -557,11 +628,12 @@ class Simulation:
                                 f"exceeds the grid cell {self.grid.cell_size:.4g} m; allowed: "
                                 f"radius <= {(self.grid.cell_size - self.skin) / 2:.4g} m")
         ra = self.s.radius.to_numpy()
-        ra[:self.n] = r
-        self.s.radius.from_numpy(ra)
         m = self.model.mass if mass is None else np.asarray(mass, float).reshape(self.n)
         if np.any(~(m > 0)):
             raise SSFInputError("mass must be > 0 kg for every grain")
+        r, m = self.to_slots(r), self.to_slots(m)
+        ra[:self.n] = r
+        self.s.radius.from_numpy(ra)
         self.s.set_mass(m, r)
         self.nl.invalidate()
 

@@ -11,7 +11,8 @@ grains and NG geometry particles of a frozen `Model`:
   geom_ref (NG, dim), geom_motion (NG,)  reference positions and motion index of geometry,
 and loads the model's initial arrays. Physics modules declare their own per-grain fields with
 `add(owner, name, dtype, components=1)`; the State allocates and records them (`fields()`), so
-that the run can size, save and restore every field in one place. Nothing here runs a kernel.
+that the run can size, save and restore every field in one place; `grain_fields()` are those
+with one entry per grain (what reordering moves). Nothing here runs a kernel.
 """
 
 import numpy as np
@@ -58,7 +59,7 @@ class State:
             raise ValueError(f"field {name!r} of {owner!r} declared twice")
         n = max(self.n if size is None else int(size), 1)
         fld = ti.field(dtype, n) if components == 1 else ti.Vector.field(components, dtype, n)
-        self._module_fields[key] = (fld, dtype, components, n)
+        self._module_fields[key] = (fld, dtype, components, n, size is None)
         return fld
 
     def fields(self) -> dict:
@@ -69,6 +70,14 @@ class State:
                 if getattr(self, k) is not None}
         core.update({f"{o}.{n}": v[0] for (o, n), v in self._module_fields.items()})
         return core
+
+    def grain_fields(self) -> list:
+        """The fields with one entry per grain (core fields and module fields of the default
+        size): what reordering the grains moves (reorder.py); geometry entries follow them."""
+        core = [getattr(self, k) for k in ("x", "v", "f", "radius", "inv_mass", "tag", "ov_track",
+                                           "v_est", "w", "tq", "w_est", "inv_inertia")]
+        return ([f for f in core if f is not None]
+                + [v[0] for v in self._module_fields.values() if v[4]])
 
     def nbytes(self) -> int:
         return sum(_field_bytes(fld) for fld in self.fields().values())

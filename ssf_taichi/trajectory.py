@@ -155,6 +155,7 @@ class TrajectoryRecorder(PhysicsModule):
     positions) at t = 0 and every `interval_s`, as `dtype` (float32 halves the memory of long
     mixer runs); `meta` is saved with them."""
     name = "trajectory"
+    reorderable = True   # reads the grains through the Simulation's id mapping
 
     def __init__(self, interval_s: float = 1.0, filename: str = "trajectory.h5", velocities: bool = False,
                  geometry: bool = True, dtype=np.float64, meta: dict | None = None):
@@ -178,8 +179,8 @@ class TrajectoryRecorder(PhysicsModule):
 
     def _record(self, sim, t):
         xa = sim.x.to_numpy()
-        x = xa[:sim.n].astype(self.dtype)
-        v = sim.v.to_numpy()[:sim.n].astype(self.dtype) if self.velocities else None
+        x = sim.to_ids(xa[:sim.n]).astype(self.dtype)
+        v = sim.grain_array(sim.v).astype(self.dtype) if self.velocities else None
         g = xa[sim.n:sim.n + sim.ng].astype(self.dtype) if (sim.ng and self.geometry) else None
         self.count += 1
         self._shape = (int(x.shape[1]), 0 if g is None else int(len(g)))   # (dim, geometry particles)
@@ -211,8 +212,8 @@ class TrajectoryRecorder(PhysicsModule):
         self.times, self.frames, self.geom, self.vel = [], [], [], []
 
     def initialize(self, sim) -> None:
-        self.radius = sim.radius.to_numpy()[:sim.n].copy()
-        self.tag = sim.tag.to_numpy()[:sim.n].copy()
+        self.radius = sim.grain_array(sim.radius).copy()
+        self.tag = sim.grain_array(sim.tag).copy()
         self._record(sim, sim.t)
         self._next = sim.t + self._interval
 

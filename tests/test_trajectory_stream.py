@@ -27,11 +27,13 @@ class _Field:
 
 
 def _fake_sim(n, dim=3, seed=0):
-    """What the recorder reads of a Simulation (x, v, radius, tag fields, n, ng, t, dt)."""
+    """What the recorder reads of a Simulation (x, v, radius, tag fields, n, ng, t, dt, and the
+    slot -> id mapping, here the identity: grains never reordered)."""
     rng = np.random.default_rng(seed)
     return SimpleNamespace(n=n, ng=0, t=0.0, dt=1e-3, x=_Field(0.2 * rng.random((n, dim)) - 0.1),   # a 0.2 m box
                            v=_Field(rng.normal(0, 0.01, (n, dim))), radius=_Field(np.full(n, 2e-3)),
-                           tag=_Field(np.arange(n) % 2))
+                           tag=_Field(np.arange(n) % 2), to_ids=lambda a: a,
+                           grain_array=lambda f: f.to_numpy()[:n])
 
 
 def test_20k_grains_stream_to_disk_not_memory(tmp_path):

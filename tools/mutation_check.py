@@ -98,6 +98,8 @@ FIRST_TESTS = {
     "ssf_taichi/twophase/darcy.py": ("tests/test_darcy.py",),
     "ssf_taichi/analysis/surface.py": ("tests/test_surface.py",),
     "ssf_taichi/analysis/moisture.py": ("tests/test_moisture_metrics.py",),
+    "ssf_taichi/reorder.py": ("tests/test_reorder.py",),
+    "ssf_taichi/state.py": ("tests/test_reorder.py",),
     "ssf_taichi/modules/sampling.py": ("tests/test_moisture_metrics.py", "tests/test_water.py"),
 }
 DEFAULT_TIMEOUT_S = 900
@@ -126,7 +128,7 @@ MX, PE = "ssf_taichi/mixer.py", "ssf_taichi/analysis/pept.py"
 TP, DA = "ssf_taichi/twophase/solver.py", "ssf_taichi/twophase/darcy.py"
 TG, TPA, TM = "ssf_taichi/twophase/grid.py", "ssf_taichi/twophase/params.py", "ssf_taichi/twophase/module.py"
 SU, MO2, SA = "ssf_taichi/analysis/surface.py", "ssf_taichi/analysis/moisture.py", "ssf_taichi/modules/sampling.py"
-FLL = "ssf_taichi/analysis/flowing_layer.py"
+FLL, RO = "ssf_taichi/analysis/flowing_layer.py", "ssf_taichi/reorder.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -403,6 +405,21 @@ MUTANTS: tuple[Mutant, ...] = (
       "self._set_poses(t, dt)",
       "parallel kernel: geometry moved on to the poses of the step just taken, so it lags the "
       "grains by one step"),
+    # ---------------------------------------------------------------- reordering by cell
+    M("reorder.spin_left_behind", S,
+      '"v_est", "w", "tq", "w_est", "inv_inertia")]',
+      '"v_est", "tq", "w_est", "inv_inertia")]',
+      "reordering moves every per-grain field but the spins, so grains swap spins"),
+    M("reorder.inverse_mapping", E,
+      "        out[self.order] = a\n",
+      "        out[:] = a[self.order]\n",
+      "host reads map memory slots to grain ids with the forward permutation instead of its "
+      "inverse, so state() returns grains under the wrong ids"),
+    M("reorder.fields_not_moved", RO,
+      "        a[:n] = a[:n][perm]",
+      "        a[:n] = a[:n][np.sort(perm)]",
+      "the order is recorded but the fields stay where they were, so every grain takes another "
+      "grain's id"),
     # ---------------------------------------------------------------- integrator and gravity
     M("integrators.kick_sign", I,
       "vn = s.v[i] + a * dt",

@@ -20,6 +20,11 @@ class PhysicsModule:
     #: False: the Simulation never calls `update` (a module whose work is all in its force
     #: terms); every update refreshes the neighbour list, so idle updates cost a rebuild each
     updates = True
+    #: True: the module reads and writes grains only through the Simulation's host API
+    #: (`state()`, `grain_array()`, `to_ids()` / `to_slots()`) and its per-grain fields are
+    #: State fields of the default size, so the engine may reorder the grains in memory
+    #: (reorder.py); False (the default) keeps the grains in the Model's order
+    reorderable = False
 
     def build(self, sim) -> None:
         raise NotImplementedError
