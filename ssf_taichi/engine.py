@@ -60,7 +60,8 @@ PARALLEL_ABOVE = 20000
 #: at 1e5 per grain-step; below a few thousand grains the arrays stay in the caches anyway)
 REORDER_ABOVE = 4000
 #: steps between reorderings: a grain moves a fraction of a cell in this many steps, and one
-#: reordering costs about as much as 3 steps (numpy sort and a copy of each per-grain field)
+#: reordering costs about as much as 5 steps (numpy sort and a copy of each per-grain field;
+#: 8.5 ms at 3.6e4 grains, 29 ms at 1e5, 0.44 s at 1e6), so 0.5 % of the run
 REORDER_EVERY = 1000
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
