@@ -22,8 +22,8 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     runaway, a particle outside the grid box, grid-cell or neighbour-list overflow; each raises
     `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
-  - every `reorder_every` steps (default REORDER_EVERY from REORDER_ABOVE grains, when every
-    module allows it) the grains are sorted in memory by grid cell (reorder.py); `order` maps
+  - every `reorder_every` steps (default on the CPU: REORDER_EVERY from REORDER_ABOVE grains,
+    when every module allows it) the grains are sorted in memory by grid cell (reorder.py); `order` maps
     memory slots to grain ids and every host read and write goes through it (`state()`,
     `grain_array()`, `to_ids()` / `to_slots()`, `set_*`, error messages).
 dt is a kernel argument (no recompilation per dt); material coefficients are compile-time
@@ -206,8 +206,9 @@ class Simulation:
         """Steps between reorderings by cell (0: never): the argument, else REORDER_EVERY from
         REORDER_ABOVE grains when the grains move and every module allows it."""
         blocked = [m.name for m in self.model.modules if not getattr(m, "reorderable", False)]
-        if every is None:
-            return REORDER_EVERY if (self.n >= REORDER_ABOVE and not self.frozen and not blocked) else 0
+        if every is None:   # on the CPU only: the host sort would cost a GPU a device round trip
+            cpu = runtime.current()["arch"] == "cpu"
+            return REORDER_EVERY if (cpu and self.n >= REORDER_ABOVE and not self.frozen and not blocked) else 0
         if not (isinstance(every, (int, np.integer)) and every >= 0):
             raise SSFInputError(f"reorder_every must be an integer >= 0 steps (0: never); got {every!r}")
         if every and (blocked or self.frozen):

@@ -135,3 +135,6 @@ def test_reordering_is_refused_or_chosen_by_the_run(monkeypatch):
     monkeypatch.setattr(engine, "REORDER_ABOVE", 10)
     assert engine.Simulation(_stirred_bed()).reorder_every == engine.REORDER_EVERY
     assert engine.Simulation(heat).reorder_every == 0                 # the heat module keeps its order
+    here = engine.runtime.current()
+    monkeypatch.setattr(engine.runtime, "current", lambda: dict(here, arch="cuda"))
+    assert engine.Simulation(_stirred_bed()).reorder_every == 0      # not by default on a GPU
