@@ -77,8 +77,10 @@ def init(arch: str = "cpu", precision: str = DEFAULT_PRECISION, seed: int = 0,
             ti.init(**kwargs)
     if concrete != "cpu" and ti.lang.impl.current_cfg().arch == ti.cpu:
         raise SSFInputError(f"arch {concrete!r} is not available on this machine; use --arch cpu")
-    _state.update(arch=concrete, precision=precision,
-                  threads=int(cpu_threads) if (concrete == "cpu" and cpu_threads) else (os.cpu_count() or 1))
+    # the thread pool Taichi actually made: the argument, else TI_CPU_MAX_NUM_THREADS (the sweep's
+    # workers run one thread each), else all cores
+    threads = int(ti.lang.impl.current_cfg().cpu_max_num_threads) if concrete == "cpu" else None
+    _state.update(arch=concrete, precision=precision, threads=threads or (os.cpu_count() or 1))
     return concrete
 
 

@@ -122,3 +122,32 @@ def test_runs_go_in_priority_order(tmp_path):
               progress=False, log=lambda s: None, priority=lambda p, seed: p["k"])
     done = {k: (out / "runs" / f"k={k}_seed0" / "summary.json").stat().st_mtime_ns for k in range(4)}
     assert sorted(done, key=done.get) == [3, 2, 1, 0]
+
+
+def test_one_thread_workers_get_the_serial_kernel():
+    """Sweep workers run Taichi with one thread (TI_CPU_MAX_NUM_THREADS=1): the engine must see
+    that thread count, not the machine's cores, or it picks the parallel kernel for large beds and
+    runs it on one thread (slower than the serial kernel)."""
+    import os
+    import subprocess
+    import sys
+    code = ("import numpy as np\n"
+            "from ssf_taichi import runtime\n"
+            "from ssf_taichi.engine import PARALLEL_ABOVE, Simulation\n"
+            "from ssf_taichi.material import WHEAT\n"
+            "from ssf_taichi.model import ModelBuilder\n"
+            "runtime.init('cpu', 'f64')\n"
+            "d = 1.05 * WHEAT.d_p; k = int(np.ceil((PARALLEL_ABOVE + 1) ** (1 / 3)))\n"
+            "g = (np.arange(k) + 0.5) * d\n"
+            "x = np.array(np.meshgrid(g, g, g, indexing='ij')).reshape(3, -1).T[:PARALLEL_ABOVE + 1]\n"
+            "b = ModelBuilder(3, WHEAT); b.add_grains(x)\n"
+            "m = b.finalize((0.0,) * 3, (k * d,) * 3)\n"
+            "print(runtime.current()['threads'], Simulation(m).kernel)\n")
+    out = {}
+    for threads in ("1", "2"):
+        env = dict(os.environ, TI_CPU_MAX_NUM_THREADS=threads, TI_SKIP_VERSION_CHECK="ON")
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr[-2000:]
+        out[threads] = r.stdout.split()[-2:]
+    assert out["1"] == ["1", "serial"]
+    assert out["2"] == ["2", "parallel"]
