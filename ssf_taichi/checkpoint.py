@@ -11,7 +11,9 @@ Contract:
   `restore(sim, fields, host)` writes them into a Simulation built from the same scene and
       parameters (shapes are checked; a mismatch is an SSFInputError naming the field). The
       restored run continues exactly as the saved one would have (same fields, same neighbour
-      list, same step count: bit for bit on the deterministic kernels).
+      list, same step count: bit for bit on the deterministic kernels). A checkpoint of the
+      other kernel (serial / parallel: another thread count) restores without what only that
+      kernel builds and rebuilds the neighbour list: the run then follows to round-off.
   `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
       rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
       .npz via a temp file, fsync and os.replace: the file on disk is always a complete
@@ -131,7 +133,29 @@ def _expected_shape(fld) -> tuple:
     return tuple(fld.shape)
 
 
+#: what the kernel choice (engine.KERNELS) builds besides the common state: the parallel kernel's
+#: compact slots and reverse list, its per-pair force buffers, and the flags that name the kernel
+_KERNEL_FIELDS = ("nl.off", "nl.rev", "nl.n_rev")
+_KERNEL_FIELD_ENDS = (".pf", ".ptn")
+_KERNEL_HOST = ("kernel", "serial", "nl.reverse")
+_KERNEL_HOST_ENDS = (".gather",)
+
+
+def _other_kernel(sim, fields: dict, host: dict) -> tuple[dict, dict, bool]:
+    """A checkpoint of the other kernel (a run resumed where another thread count picks another
+    kernel): without what only that kernel builds; the neighbour list is rebuilt after restore.
+    The kernels agree to round-off, so the resumed run follows the saved one to round-off."""
+    if host.get("kernel", ("plain", sim.kernel))[1] == sim.kernel:
+        return fields, host, False
+    fields = {k: v for k, v in fields.items()
+              if not (k in _KERNEL_FIELDS or k.endswith(_KERNEL_FIELD_ENDS))}
+    host = {k: v for k, v in host.items()
+            if not (k in _KERNEL_HOST or k.endswith(_KERNEL_HOST_ENDS))}
+    return fields, host, True
+
+
 def restore(sim, fields: dict, host: dict) -> None:
+    fields, host, other = _other_kernel(sim, fields, host)
     walked = _walk(sim)
     items = {path: (kind, owner, name, val) for kind, path, owner, name, val in walked}
     for path, arr in fields.items():
@@ -158,6 +182,8 @@ def restore(sim, fields: dict, host: dict) -> None:
                 setattr(items[parent][3], name, copy.deepcopy(value))
             elif name.isidentifier() and not parent and "." not in path:
                 setattr(sim, name, copy.deepcopy(value))
+    if other:
+        sim.nl.invalidate()
 
 
 class _SafeUnpickler(pickle.Unpickler):

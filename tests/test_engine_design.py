@@ -283,3 +283,25 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
         assert 1e-8 < xk < 1e-6
         g_eff = gamma * -math.expm1(-xk) / xk
         assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10, abs=0.0)
+
+
+@pytest.mark.parametrize("saved,resumed", [("parallel", "serial"), ("serial", "parallel")])
+def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed):
+    """A run checkpointed with one kernel (one thread count) resumes with the other: what only
+    the saved kernel builds is skipped, the list is rebuilt, and the run follows to round-off."""
+    from ssf_taichi.engine import Simulation
+    model = _paddle_bed()
+    full = Simulation(model, kernel=saved)
+    full.advance(300)
+    first = Simulation(model, kernel=saved)
+    first.advance(150)
+    fields, host = first.export_state()
+    other = Simulation(model, kernel=resumed)
+    other.import_state(fields, host)
+    assert other.kernel == resumed and other.serial == (resumed == "serial")
+    assert other.step_count == 150
+    other.advance(150)
+    a, b = full.state(), other.state()
+    assert np.abs(a["x"] - model.x).max() > 0.1 * D
+    assert np.abs(a["v"] - b["v"]).max() < 1e-8 * np.abs(a["v"]).max()
+    assert np.abs(a["x"] - b["x"]).max() < 1e-11
