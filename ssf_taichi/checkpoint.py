@@ -141,23 +141,26 @@ _KERNEL_HOST = ("kernel", "serial", "nl.reverse")
 _KERNEL_HOST_ENDS = (".gather",)
 
 
-def _other_kernel(sim, fields: dict, host: dict) -> tuple[dict, dict, bool]:
+def _kernel_parts(sim, fields: dict, host: dict, have) -> tuple[dict, dict, bool]:
     """A checkpoint of the other kernel (a run resumed where another thread count picks another
-    kernel): without what only that kernel builds; the neighbour list is rebuilt after restore.
-    The kernels agree to round-off, so the resumed run follows the saved one to round-off."""
-    if host.get("kernel", ("plain", sim.kernel))[1] == sim.kernel:
+    kernel), or one whose run carried the other kernel's buffers: without the kernel flags and
+    the buffers this simulation does not have; True if the neighbour list must be rebuilt. The
+    kernels agree to round-off, so the resumed run follows the saved one to round-off."""
+    other = host.get("kernel", ("plain", sim.kernel))[1] != sim.kernel
+    extra = [k for k in fields if k not in have and (k in _KERNEL_FIELDS or k.endswith(_KERNEL_FIELD_ENDS))]
+    if not other and not extra:
         return fields, host, False
-    fields = {k: v for k, v in fields.items()
-              if not (k in _KERNEL_FIELDS or k.endswith(_KERNEL_FIELD_ENDS))}
-    host = {k: v for k, v in host.items()
-            if not (k in _KERNEL_HOST or k.endswith(_KERNEL_HOST_ENDS))}
+    fields = {k: v for k, v in fields.items() if k not in extra}
+    if other:
+        host = {k: v for k, v in host.items()
+                if not (k in _KERNEL_HOST or k.endswith(_KERNEL_HOST_ENDS))}
     return fields, host, True
 
 
 def restore(sim, fields: dict, host: dict) -> None:
-    fields, host, other = _other_kernel(sim, fields, host)
     walked = _walk(sim)
     items = {path: (kind, owner, name, val) for kind, path, owner, name, val in walked}
+    fields, host, rebuild = _kernel_parts(sim, fields, host, items)
     for path, arr in fields.items():
         if path not in items or items[path][0] != "field":
             raise SSFInputError(f"checkpoint field {path} does not exist in this run's simulation; "
@@ -182,7 +185,7 @@ def restore(sim, fields: dict, host: dict) -> None:
                 setattr(items[parent][3], name, copy.deepcopy(value))
             elif name.isidentifier() and not parent and "." not in path:
                 setattr(sim, name, copy.deepcopy(value))
-    if other:
+    if rebuild:
         sim.nl.invalidate()
 
 

@@ -285,10 +285,13 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
         assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10, abs=0.0)
 
 
-@pytest.mark.parametrize("saved,resumed", [("parallel", "serial"), ("serial", "parallel")])
-def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed):
+@pytest.mark.parametrize("saved,resumed,flags", [("parallel", "serial", "parallel"), ("serial", "parallel", "serial"),
+                                                 ("parallel", "serial", "serial")])
+def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     """A run checkpointed with one kernel (one thread count) resumes with the other: what only
-    the saved kernel builds is skipped, the list is rebuilt, and the run follows to round-off."""
+    the saved kernel builds is skipped, the list is rebuilt, and the run follows to round-off.
+    flags: the kernel the checkpoint names (older runs restored a serial checkpoint's flags onto
+    a parallel simulation, so their checkpoints name the serial kernel beside parallel buffers)."""
     from ssf_taichi.engine import Simulation
     model = _paddle_bed()
     full = Simulation(model, kernel=saved)
@@ -296,6 +299,9 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed):
     first = Simulation(model, kernel=saved)
     first.advance(150)
     fields, host = first.export_state()
+    if flags != saved:
+        host = dict(host, kernel=("plain", flags), serial=("plain", flags == "serial"))
+        host.update({k: ("plain", flags != "serial") for k in host if k == "nl.reverse" or k.endswith(".gather")})
     other = Simulation(model, kernel=resumed)
     other.import_state(fields, host)
     assert other.kernel == resumed and other.serial == (resumed == "serial")
