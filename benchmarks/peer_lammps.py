@@ -63,8 +63,9 @@ model differences gran/hooke vs ssf_taichi (same forces otherwise, both unclampe
   - rotation: LAMMPS runs with fix nve (spins frozen at 0 = our rotation=False); gran/hooke would
     add spin velocities and torques under nve/sphere.
   - neighbours: LAMMPS Verlet list (skin 0.2 d, rebuilt on 0.1 d displacement, each pair once with
-    newton on); ours rebuilds the cell grid every step. Ours also runs its guards (overlap,
-    energy, domain) every 200 steps; LAMMPS checks only for lost atoms.
+    newton on, atoms sorted spatially every 1000 steps); ours a Verlet half list (skin 0.15 d,
+    rebuilt on 0.075 d displacement) and grains sorted by cell every 1000 steps. Ours also runs
+    its guards (overlap, energy, domain) every 200 steps; LAMMPS checks only for lost atoms.
   - precision: LAMMPS is always double; ours follows --precision."""
 
 
