@@ -19,7 +19,8 @@ complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues t
 `out_dir` from it with the settings it was started with (scene, parameters, run length, seed,
 dt, precision, frames; overrides or a run length given with it must agree), appending to the
 same metrics.csv, frames and summary.json, so that the outputs equal those of an uninterrupted
-run. Returns the summary dict.
+run; a checkpoint that cannot be restored (another code version) is refused naming --resume,
+and the folder is left resumable as it was. Returns the summary dict.
 """
 from __future__ import annotations
 
@@ -422,6 +423,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     error = None
     compile_s = None
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
+    restoring = ck is not None   # until the checkpoint is in, a failure leaves the folder as it was
     try:
         if ck is None:
             sample_metrics()
@@ -432,6 +434,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             compile_s = sim.warmup()    # compiles (a parallel warm-up steps once): before the restore
             from .checkpoint import restore
             restore(sim, ck["fields"], ck["host"])
+            restoring = False
             analysis.profiles = list(ck["run_state"]["profiles"])
             n_done = int(ck["run_state"]["frames"])
             frames_w.frames = [frames_w.frames_dir / f"frame_{k:05d}.png" for k in range(n_done)]
@@ -474,6 +477,13 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     finally:
         stop.armed = False      # a second signal must not cut the clean-up short
         bar.close()
+        if restoring and error is not None:   # nothing was run: keep the run resumable as it is
+            if viewer is not None:
+                viewer.close()
+            writer.close()
+            raise SSFInputError(f"--resume: the checkpoint in {out} cannot be restored ({error}); the run "
+                                "folder is left as it was; allowed: resuming with the code version "
+                                "that wrote it, or starting the run afresh") from error
         movie_path = frames_w.close()
         if viewer is not None:
             viewer.close()

@@ -423,6 +423,20 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
         run_scene("bonds2d", over, duration_s=dur, out_dir=out, **kw)
     with pytest.raises(SSFInputError, match=r"--set strength = '30' differs from the checkpoint"):
         run_scene("bonds2d", {"strength": "30"}, out_dir=out, resume=True, **kw)
+    # a checkpoint this code cannot restore: refused, and the folder stays as it was (resumable)
+    before = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+
+    def cannot(*_a):
+        raise SSFInputError("checkpoint field nl.off does not exist in this run's simulation")
+    with monkeypatch.context() as mp:
+        mp.setattr(checkpoint, "restore", cannot)
+        with pytest.raises(SSFInputError, match="--resume: the checkpoint .* cannot be restored .*nl.off"):
+            run_scene("bonds2d", None, out_dir=out, resume=True, **kw)
+    after = {f.name: f.read_bytes() for f in out.iterdir() if f.is_file()}
+    assert after.keys() == before.keys()
+    assert after["checkpoint.npz"] == before["checkpoint.npz"]
+    assert before["metrics.csv"].startswith(after["metrics.csv"])   # at most cut back to the checkpoint's rows
+    assert json.loads(after["summary.json"])["status"] in ("interrupted", "running")
     res = run_scene("bonds2d", None, out_dir=out, resume=True, **kw)
     assert res["status"] == "completed" and res["results"]["bonds"] == ref["results"]["bonds"]
     assert (out / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
