@@ -7,6 +7,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
              ns per particle-step, bytes per grain, neighbour-list builds per 1000 steps,
   order      a settled box as poured, shuffled (the memory order a mixing bed reaches), and
              shuffled with the engine's periodic reordering by cell (--order-study N ...),
+  checkpoint a run's checkpoint (a bed that has mixed) in the Model's order and reordered by
+             cell, alternating (--from-checkpoint PATH),
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
@@ -92,6 +94,46 @@ def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
             sim = Simulation(model, kernel=k, reorder_every=every)
             rows.append(_row(f"box3d N={n} {label}", sim, time_steps(sim, steps), steps))
             del sim
+    return rows
+
+
+def bench_checkpoint(path: str, steps: int, kernels) -> list:
+    """A run's checkpoint (a bed that has mixed, e.g. a validation run's): steps/s with the grains
+    put back in the Model's order and not reordered, and reordered by cell (the default)."""
+    import ast
+
+    import numpy as np
+    from ssf_taichi import checkpoint
+    from ssf_taichi.reorder import permute
+    ck = checkpoint.load(path)
+    args = ck["meta"]["args"]
+    args = ast.literal_eval(args) if isinstance(args, str) else args
+    scene = load_scene(args["scene"])
+    setup = scene.build(resolve_params(scene, args["params"]), Context(seed=args.get("seed", 0), log=lambda s: None))
+    rot = ck["meta"]["time_s"] * abs(setup.omega) / (2 * math.pi) if setup.omega else None
+    rows = []
+    for k in kernels:
+        for rep in range(2):
+            for reorder in (False, True):
+                sim = Simulation(setup.model, kernel=k)
+                sim.warmup()
+                checkpoint.restore(sim, ck["fields"], ck["host"])
+                if reorder:
+                    sim.reorder()
+                    sim.reorder_every = 10 ** 9     # not again within the timing
+                else:
+                    if sim.order is not None:       # back to the Model's order, as before the reordering
+                        permute(sim.n, np.argsort(sim.order), sim.s.grain_fields())
+                        sim.order = None
+                        sim.nl.invalidate()
+                    sim.reorder_every = 0
+                label = "reordered by cell" if reorder else "Model order"
+                row = _row(f"{args['scene']} checkpoint ({rot:.2f} rot) {label}" if rot is not None
+                           else f"{args['scene']} checkpoint {label}", sim, time_steps(sim, steps, repeats=1), steps)
+                if setup.omega:
+                    row.update(dt_s=sim.dt, minutes_per_rotation=2 * math.pi / abs(setup.omega) / sim.dt / row["steps_per_s"] / 60)
+                rows.append(row)
+                del sim
     return rows
 
 
@@ -195,6 +237,8 @@ def main(argv=None):
                     help="blade particle spacings (mm) to time; default the scene's")
     ap.add_argument("--order-study", type=int, nargs="*", default=[], metavar="N",
                     help="box beds of N grains in poured / shuffled / shuffled-and-reordered order")
+    ap.add_argument("--from-checkpoint", metavar="CHECKPOINT",
+                    help="a run's checkpoint.npz (a mixed bed): Model order against reordered by cell")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -206,6 +250,8 @@ def main(argv=None):
         rows += bench_box(n, a.steps, a.settle_time, a.kernels, a.skin)
     for n in a.order_study:
         rows += bench_order(n, a.steps, a.settle_time, a.kernels)
+    if a.from_checkpoint:
+        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels)
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))
@@ -216,10 +262,10 @@ def main(argv=None):
         extra["breakdown_us"] = breakdown()
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "
           f"taichi={'.'.join(map(str, ti.__version__))}")
-    print(f"{'case':<50} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
+    print(f"{'case':<58} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
           f"{'B/grain':>8} {'MB':>7} {'builds/1k':>9}")
     for r in rows:
-        print(f"{r['case']:<50} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
+        print(f"{r['case']:<58} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
               f"{r['ns_per_particle_step']:>13.4g} {r['bytes_per_grain']:>8.0f} {r['mem_MB']:>7.1f} "
               f"{1000 * r['builds'] / max(r['steps'], 1):>9.1f}"
               + (f"   {r['minutes_per_rotation']:.1f} min/rotation (dt {r['dt_s']:.3g} s, "
