@@ -423,7 +423,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     error = None
     compile_s = None
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
-    restoring = ck is not None   # until the checkpoint is in, a failure leaves the folder as it was
+    restoring = False   # while the checkpoint goes in: a failure then leaves the folder as it was
     try:
         if ck is None:
             sample_metrics()
@@ -433,6 +433,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         else:
             compile_s = sim.warmup()    # compiles (a parallel warm-up steps once): before the restore
             from .checkpoint import restore
+            restoring = True
             restore(sim, ck["fields"], ck["host"])
             restoring = False
             analysis.profiles = list(ck["run_state"]["profiles"])
@@ -481,6 +482,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             if viewer is not None:
                 viewer.close()
             writer.close()
+            if not isinstance(error, Exception):   # a stop signal: nothing to explain
+                raise error
             raise SSFInputError(f"--resume: the checkpoint in {out} cannot be restored ({error}); the run "
                                 "folder is left as it was; allowed: resuming with the code version "
                                 "that wrote it, or starting the run afresh") from error
