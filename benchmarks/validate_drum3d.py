@@ -49,6 +49,16 @@ def run(a, out: Path):
         print("error:", e)
 
 
+def _metrics_rotations(path: Path) -> list:
+    """The last `rotations` value of a metrics.csv, as a one-element list (empty without one)."""
+    import csv
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("rotations")]
+    return [float(rows[-1]["rotations"])] if rows else []
+
+
 def report(a, out: Path):
     print(f"{'case':<14} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
           f"{'thesis':>9} {'radial S':>9} {'run h':>6}")
@@ -63,6 +73,8 @@ def report(a, out: Path):
         s = json.loads((runs[0] / "summary.json").read_text())
         rs = s.get("results", {})
         rot = s.get("simulated_time_s", 0.0) * a.rpm / 60
+        if s.get("status") != "completed":   # a run under way: how far its metrics have got
+            rot = max([rot] + _metrics_rotations(runs[0] / "metrics.csv"))
         D = rs.get("dispersion_m2_per_rev")
         n = rs.get("rotations_to_axial_mixed")
         th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
