@@ -77,7 +77,8 @@ def bench_box(n: int, steps: int, settle_time: float, kernels, skin=None) -> lis
 
 def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
     """The settled box in the order it was poured, shuffled (the order a mixing drum reaches)
-    without reordering, and shuffled with the engine's reordering by cell (the default)."""
+    without reordering, and shuffled and then reordered by cell (what the engine's periodic
+    check does to a scattered bed)."""
     import dataclasses
 
     import numpy as np
@@ -90,8 +91,11 @@ def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
     for k in kernels:
         for label, model, every in (("poured order, not reordered", m, 0),
                                     ("shuffled, not reordered", shuffled, 0),
-                                    ("shuffled, reordered (default)", shuffled, None)):
+                                    ("shuffled, reordered by cell", shuffled, None)):
             sim = Simulation(model, kernel=k, reorder_every=every)
+            if every is None:   # what the engine's periodic check does to it, now
+                sim.advance(1)
+                assert sim.reorder()
             rows.append(_row(f"box3d N={n} {label}", sim, time_steps(sim, steps), steps))
             del sim
     return rows

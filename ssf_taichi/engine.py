@@ -23,7 +23,8 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
   - every `reorder_every` steps (default on the CPU: REORDER_EVERY from REORDER_ABOVE grains,
-    when every module allows it) the grains are sorted in memory by grid cell (reorder.py); `order` maps
+    when every module allows it) the grains are sorted in memory by grid cell (reorder.py) if
+    that brings neighbours REORDER_GAIN times closer in memory than they are; `order` maps
     memory slots to grain ids and every host read and write goes through it (`state()`,
     `grain_array()`, `to_ids()` / `to_slots()`, `set_*`, error messages).
 dt is a kernel argument (no recompilation per dt); material coefficients are compile-time
@@ -55,7 +56,7 @@ KERNELS = ("serial", "parallel")
 #: 216 / 271, thesis drum3d 387 / 460: each parallel loop costs a thread-pool round trip of
 #: ~50-100 us with 2 threads, which only large beds repay; GPUs always run the parallel kernel
 PARALLEL_ABOVE = 20000
-#: grains are reordered by grid cell (reorder.py) every REORDER_EVERY steps from this many
+#: grains are checked for reordering by grid cell (reorder.py) every REORDER_EVERY steps from this many
 #: grains on (a mixed bed in random order costs 1.35x at 1.3e4 grains, 1.7x at 3.6e4 and 2.5x
 #: at 1e5 per grain-step; below a few thousand grains the arrays stay in the caches anyway)
 REORDER_ABOVE = 4000
@@ -63,6 +64,10 @@ REORDER_ABOVE = 4000
 #: reordering costs about as much as 5 steps (numpy sort and a copy of each per-grain field;
 #: 8.5 ms at 3.6e4 grains, 29 ms at 1e5, 0.44 s at 1e6), so 0.5 % of the run
 REORDER_EVERY = 1000
+#: the periodic check reorders when the cell order brings neighbours this many times closer in
+#: memory (reorder.spread): a poured bed's fill order (ratio 1.02 on a settled box) is kept, a
+#: mixed one is reordered (3.7 after 0.45 rotations of the thesis drum, 30 shuffled)
+REORDER_GAIN = 1.5
 #: every force-kernel variant the engine offers, as Simulation keyword arguments (tests run each)
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
@@ -443,17 +448,45 @@ class Simulation:
     def _steps(self, n: int):
         self._set_step_coefficients()
         if self.reorder_every and self.step_count >= self._next_reorder:
-            self.reorder()
+            self._reorder_if_scattered()
             self._next_reorder = self.step_count + self.reorder_every
         self.integrator.steps(n)
 
-    def reorder(self) -> bool:
-        """Sort the grains in memory by grid cell now (reorder.py); returns whether any moved."""
+    def _grain_pairs(self):
+        """Grain-grain pairs (i, j) of the Verlet list as it stands (slots)."""
+        n, cap = self.n, self.nl.cap
+        cnt = self.nl.n_nbr.to_numpy()[:n]
+        nbr = self.nl.nbr.to_numpy()[:n * cap].reshape(n, cap)
+        keep = np.arange(cap)[None, :] < cnt[:, None]
+        i = np.repeat(np.arange(n), cnt)
+        j = nbr[keep]
+        grains = j < n
+        return i[grains], j[grains]
+
+    def _reorder_if_scattered(self) -> bool:
+        """The periodic check: reorder if the cell order brings neighbours REORDER_GAIN times
+        closer in memory than they are (reorder.spread); nothing before the list exists."""
+        from .reorder import cell_order, spread
+        if self.n < 2 or self.nl.builds[None] == 0:
+            return False
+        i, j = self._grain_pairs()
+        perm = cell_order(self.s.x.to_numpy()[:self.n], self.grid)
+        slot_of = np.empty(self.n, np.int64)
+        slot_of[perm] = np.arange(self.n)
+        now, best = spread(i, j), spread(i, j, slot_of)
+        if not now > REORDER_GAIN * best:
+            return False
+        return self.reorder(perm)
+
+    def reorder(self, perm=None) -> bool:
+        """Sort the grains in memory by grid cell now (reorder.py; or by `perm`, a permutation
+        of the slots); returns whether any moved."""
         from .reorder import cell_order, permute
         n = self.n
         if n < 2:
             return False
-        perm = cell_order(self.s.x.to_numpy()[:n], self.grid)
+        if perm is None:
+            perm = cell_order(self.s.x.to_numpy()[:n], self.grid)
         if np.array_equal(perm, np.arange(n)):
             return False
         permute(n, perm, self.s.grain_fields())

@@ -20,8 +20,9 @@ pytestmark = pytest.mark.usefixtures("ti_cpu")
 D = WHEAT.d_p
 
 
-def _stirred_bed(modules=()):
-    """A 6 x 6 x 6 heap in shuffled memory order on a floor, stirred by a turning paddle."""
+def _stirred_bed(modules=(), shuffle=True):
+    """A 6 x 6 x 6 heap in shuffled memory order (else lattice order, x slowest as the grid's
+    cells) on a floor, stirred by a turning paddle."""
     rng = np.random.default_rng(11)
     g = np.arange(6) * 1.02 * D
     x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T + [0, 0, 0.6 * D]
@@ -29,7 +30,8 @@ def _stirred_bed(modules=()):
     c = 2.5 * 1.02 * D
     paddle = np.array([[c + k * 0.8 * D, c, 1.2 * D + m * 0.8 * D] for k in range(-4, 5) for m in range(4)])
     x = x[np.linalg.norm(x[:, None] - paddle[None], axis=2).min(1) > 1.05 * D]
-    x = x[rng.permutation(len(x))]          # memory order unrelated to space
+    if shuffle:
+        x = x[rng.permutation(len(x))]      # memory order unrelated to space
     b = ModelBuilder(3, WHEAT.with_(rotation=True))
     b.add_grains(x, v=rng.normal(0, 0.05, x.shape), w=rng.normal(0, 20, x.shape),
                  tag=(x[:, 0] > c).astype(np.int32))
@@ -76,6 +78,30 @@ def test_reordered_run_follows_the_plain_one(kernel):
     assert np.all(np.diff(keys) >= 0)
 
 
+def test_only_a_scattered_order_is_reordered():
+    """The periodic check reorders a bed whose neighbours lie far apart in memory and keeps one
+    that is already local (a fill order), as reorder.spread says."""
+    from ssf_taichi.engine import REORDER_GAIN, Simulation
+    from ssf_taichi.reorder import cell_order, spread
+    kept = Simulation(_stirred_bed(shuffle=False), reorder_every=50)
+    moved = Simulation(_stirred_bed(shuffle=True), reorder_every=50)
+    for sim in (kept, moved):
+        for _ in range(4):                                 # checks fall at step-chunk starts
+            sim.advance(60)
+    assert kept.order is None and moved.order is not None
+    for sim, scattered in ((kept, False), (moved, True)):
+        i, j = sim._grain_pairs()
+        assert len(i) > sim.n                              # a dense heap: pairs to judge by
+        slot_of = np.argsort(cell_order(sim.s.x.to_numpy()[:sim.n], sim.grid))
+        ratio = spread(i, j) / spread(i, j, slot_of)
+        assert (ratio > REORDER_GAIN) == (scattered and sim is not moved)   # moved: sorted now
+    shuffled = Simulation(_stirred_bed(shuffle=True), reorder_every=0)
+    shuffled.advance(5)
+    i, j = shuffled._grain_pairs()
+    slot_of = np.argsort(cell_order(shuffled.s.x.to_numpy()[:shuffled.n], shuffled.grid))
+    assert spread(i, j) > 3 * spread(i, j, slot_of)
+
+
 def test_host_api_speaks_grain_ids():
     from ssf_taichi.engine import Simulation
     model = _stirred_bed()
@@ -109,15 +135,19 @@ def test_host_api_speaks_grain_ids():
 def test_checkpoint_after_reorderings_resumes_bit_for_bit():
     from ssf_taichi.engine import Simulation
     model = _stirred_bed()
+    pieces = (60, 70, 170)   # the same step chunks in both runs (checks fall at chunk starts)
     full = Simulation(model, reorder_every=40)
-    full.advance(300)
+    for k in pieces:
+        full.advance(k)
     first = Simulation(model, reorder_every=40)
-    first.advance(130)
+    first.advance(pieces[0])
+    first.advance(pieces[1])
+    assert first.order is not None                     # reordered before the checkpoint
     fields, host = first.export_state()
     resumed = Simulation(model, reorder_every=40)
     resumed.import_state(fields, host)
     np.testing.assert_array_equal(resumed.order, first.order)
-    resumed.advance(170)
+    resumed.advance(pieces[2])
     a, b = full.state(), resumed.state()
     for k in ("x", "v", "w"):
         np.testing.assert_array_equal(a[k], b[k])

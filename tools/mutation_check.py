@@ -415,6 +415,10 @@ MUTANTS: tuple[Mutant, ...] = (
       "        out[:] = a[self.order]\n",
       "host reads map memory slots to grain ids with the forward permutation instead of its "
       "inverse, so state() returns grains under the wrong ids"),
+    M("reorder.gain_inverted", E,
+      "if not now > REORDER_GAIN * best:",
+      "if not now < REORDER_GAIN * best:",
+      "the periodic check reorders beds that are already local and keeps scattered ones"),
     M("reorder.fields_not_moved", RO,
       "        a[:n] = a[:n][perm]",
       "        a[:n] = a[:n][np.sort(perm)]",
