@@ -56,13 +56,13 @@ KERNELS = ("serial", "parallel")
 #: 216 / 271, thesis drum3d 387 / 460: each parallel loop costs a thread-pool round trip of
 #: ~50-100 us with 2 threads, which only large beds repay; GPUs always run the parallel kernel
 PARALLEL_ABOVE = 20000
-#: grains are checked for reordering by grid cell (reorder.py) every REORDER_EVERY steps from this many
+#: the grains' memory order is checked (reorder.py) every REORDER_EVERY steps from this many
 #: grains on (a mixed bed in random order costs 1.35x at 1.3e4 grains, 1.7x at 3.6e4 and 2.5x
 #: at 1e5 per grain-step; below a few thousand grains the arrays stay in the caches anyway)
 REORDER_ABOVE = 4000
-#: steps between reorderings: a grain moves a fraction of a cell in this many steps, and one
+#: steps between checks: a grain moves a fraction of a cell in this many steps, and one
 #: reordering costs about as much as 5 steps (numpy sort and a copy of each per-grain field;
-#: 8.5 ms at 3.6e4 grains, 29 ms at 1e5, 0.44 s at 1e6), so 0.5 % of the run
+#: 8.5 ms at 3.6e4 grains, 29 ms at 1e5, 0.44 s at 1e6), so at most 0.5 % of the run
 REORDER_EVERY = 1000
 #: the periodic check reorders when the cell order brings neighbours this many times closer in
 #: memory (reorder.spread): a poured bed's fill order (ratio 1.02 on a settled box) is kept, a
