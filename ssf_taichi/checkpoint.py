@@ -13,7 +13,8 @@ Contract:
       restored run continues exactly as the saved one would have (same fields, same neighbour
       list, same step count: bit for bit on the deterministic kernels). A checkpoint of the
       other kernel (serial / parallel: another thread count) restores without what only that
-      kernel builds and rebuilds the neighbour list: the run then follows to round-off.
+      kernel builds (the parts each object names in `KERNEL_SPECIFIC`) and rebuilds the
+      neighbour list: the run then follows to round-off.
   `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
       rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
       .npz via a temp file, fsync and os.replace: the file on disk is always a complete
@@ -133,34 +134,31 @@ def _expected_shape(fld) -> tuple:
     return tuple(fld.shape)
 
 
-#: what the kernel choice (engine.KERNELS) builds besides the common state: the parallel kernel's
-#: compact slots and reverse list, its per-pair force buffers, and the flags that name the kernel
-_KERNEL_FIELDS = ("nl.off", "nl.rev", "nl.n_rev")
-_KERNEL_FIELD_ENDS = (".pf", ".ptn")
-_KERNEL_HOST = ("kernel", "serial", "nl.reverse")
-_KERNEL_HOST_ENDS = (".gather",)
-
-
-def _kernel_parts(sim, fields: dict, host: dict, have) -> tuple[dict, dict, bool]:
+def _kernel_parts(sim, fields: dict, host: dict, walked) -> tuple[dict, dict, bool]:
     """A checkpoint of the other kernel (a run resumed where another thread count picks another
-    kernel), or one whose run carried the other kernel's buffers: without the kernel flags and
-    the buffers this simulation does not have; True if the neighbour list must be rebuilt. The
-    kernels agree to round-off, so the resumed run follows the saved one to round-off."""
+    kernel), or one whose run carried the other kernel's buffers: without the parts that the
+    objects of the simulation name as kernel-specific (`KERNEL_SPECIFIC`: flags and buffers)
+    where this simulation lacks them or the kernels differ; True if the neighbour list must be
+    rebuilt. The kernels agree to round-off, so the resumed run follows the saved one to
+    round-off."""
+    specific = {f"{path}.{name}" if path else name
+                for kind, path, _o, _n, obj in walked if kind == "object"
+                for name in getattr(obj, "KERNEL_SPECIFIC", ())}
+    have = {path for _k, path, *_rest in walked}
     other = host.get("kernel", ("plain", sim.kernel))[1] != sim.kernel
-    extra = [k for k in fields if k not in have and (k in _KERNEL_FIELDS or k.endswith(_KERNEL_FIELD_ENDS))]
+    extra = [k for k in fields if k in specific and k not in have]
     if not other and not extra:
         return fields, host, False
     fields = {k: v for k, v in fields.items() if k not in extra}
     if other:
-        host = {k: v for k, v in host.items()
-                if not (k in _KERNEL_HOST or k.endswith(_KERNEL_HOST_ENDS))}
+        host = {k: v for k, v in host.items() if k not in specific}
     return fields, host, True
 
 
 def restore(sim, fields: dict, host: dict) -> None:
     walked = _walk(sim)
     items = {path: (kind, owner, name, val) for kind, path, owner, name, val in walked}
-    fields, host, rebuild = _kernel_parts(sim, fields, host, items)
+    fields, host, rebuild = _kernel_parts(sim, fields, host, walked)
     for path, arr in fields.items():
         if path not in items or items[path][0] != "field":
             raise SSFInputError(f"checkpoint field {path} does not exist in this run's simulation; "

@@ -89,6 +89,10 @@ class _EveryChunk:
 
 @ti.data_oriented
 class Simulation:
+    #: the kernel's name and flag: a checkpoint of the other kernel keeps this run's
+    #: (checkpoint.restore; the lists and force terms name their own kernel-specific parts)
+    KERNEL_SPECIFIC = ("kernel", "serial")
+
     def __init__(self, model, dt: float | None = None, unsafe: bool = False,
                  kernel: str | None = None, integrator=None, check_every: int = 200,
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,

@@ -218,6 +218,9 @@ class PairContacts(_ContactTerm):
     """Grain-grain contacts along the half Verlet list (mu_pp, gamma_pp)."""
     name = "pairs"
 
+    #: what only the parallel kernel builds (gather=True): see VerletList.KERNEL_SPECIFIC
+    KERNEL_SPECIFIC = ("gather", "pf", "ptn")
+
     def __init__(self, gather: bool = False):
         self.gather = bool(gather)
 

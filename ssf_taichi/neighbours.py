@@ -25,6 +25,10 @@ import taichi as ti
 
 @ti.data_oriented
 class VerletList:
+    #: what only the parallel kernel builds (reverse=True): a checkpoint of the other kernel
+    #: skips these and the list is rebuilt (checkpoint.restore)
+    KERNEL_SPECIFIC = ("reverse", "off", "rev", "n_rev")
+
     def __init__(self, state, grid, skin: float, cap_pairs: int, cap_geometry: int,
                  reverse: bool):
         self.s, self.grid = state, grid
