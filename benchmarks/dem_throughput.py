@@ -249,7 +249,7 @@ def main(argv=None):
     rows, extra = [], {}
     if not a.no_drum2d:
         for k in a.kernels:
-            rows.append(bench_drum2d(a.drum_steps if k == "serial" else max(500, a.drum_steps // 5), k, a.skin))
+            rows.append(bench_drum2d(a.drum_steps if k != "parallel" else max(500, a.drum_steps // 5), k, a.skin))
     for n in a.sizes:
         rows += bench_box(n, a.steps, a.settle_time, a.kernels, a.skin)
     for n in a.order_study:
@@ -261,7 +261,8 @@ def main(argv=None):
             rows.append(bench_drum3d(300, k))
     if a.mixer:
         for sp in a.mixer_spacing:
-            rows.append(bench_mixer(500, 1, sp))
+            for k in a.kernels:
+                rows.append(bench_mixer(500, 1, sp, k))
     if a.breakdown:
         extra["breakdown_us"] = breakdown()
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "

@@ -50,6 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ssf_taichi.engine import KERNELS
 from ssf_taichi.material import WHEAT, restitution, time_step_limits
 
 G = 9.81
@@ -235,7 +236,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
     ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--kernel", default="auto", choices=("auto", "serial", "parallel"),
+    ap.add_argument("--kernel", default="auto", choices=("auto",) + KERNELS,
                     help="our step kernel (auto: the engine's choice for the size and cores)")
     ap.add_argument("--lmp", help="LAMMPS binary (default: lmp, lmp_serial or lmp_mpi on PATH)")
     ap.add_argument("--json", help="also write the figures to this JSON file")

@@ -183,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--precision", choices=("f32", "f64"), default="f64",
                     help="floating point for DEM state (default f64)")
     sc.add_argument("--seed", type=_positive_int, default=0, help="random seed for the initial packing")
+    sc.add_argument("--threads", type=_positive_int, default=None, metavar="N",
+                    help="CPU threads (default: every core); give each run 1 when several share the cores")
     sc.add_argument("--dt", type=_float, help="DEM time step in s (default: derived from the contact "
                                                "time and friction limits; refused above the stability limit)")
     sc.add_argument("--unsafe", action="store_true", help="accept a --dt above the stability limit")
@@ -260,7 +262,7 @@ def _main(argv) -> int:
                       movie=args.movie, live=args.live, arch=args.arch, precision=args.precision,
                       seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress,
                       overwrite=args.overwrite, resume=bool(args.resume),
-                      checkpoint_every_s=args.checkpoint_every)
+                      checkpoint_every_s=args.checkpoint_every, threads=args.threads)
             return 0
         if args.command == "pept":
             from pathlib import Path

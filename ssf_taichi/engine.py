@@ -14,8 +14,13 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     stored directly); `'parallel'` one launch of two parallel loops per step (forces grain by
     grain, each pair once, its value kept in a compact per-pair slot; then reactions gathered
     through the reverse list and the kick-drift: no atomics on forces, so results are
-    reproducible bit for bit at any thread count). Both are deterministic; the default is
-    chosen by arch, threads and size (PARALLEL_ABOVE).
+    reproducible bit for bit at any thread count; the GPU kernel); `'partitioned'` (CPU) many
+    steps in one launch of one task per thread, each owning a contiguous range of grains
+    (balanced by force work at each list build): its forces with reactions stored directly or,
+    for a partner in a later range, into a ghost buffer; a barrier; ghosts gathered, kick-drift
+    and its share of the geometry; a barrier (docs/model.md 1.7). All three are deterministic
+    (the partitioned one for a given thread count); the default is chosen by arch, threads,
+    size and force terms (PARTITIONED_ABOVE, PARALLEL_ABOVE).
   - Every `check_every` steps (and at the end of each `advance`) the guards run: NaN/inf,
     overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
     unless `track_overlap=False`, else seen at the checks only), kinetic-energy
@@ -45,11 +50,17 @@ from .forces import GeometryContacts, PairContacts, WallContacts
 from .grid import CellGrid
 from .integrators import LeapFrog
 from .material import choose_dt
-from .neighbours import VerletList
+from .neighbours import PART_STRIDE, VerletList
 from .schedule import EverySeconds, EverySteps, Schedule
 from .state import State
 
-KERNELS = ("serial", "parallel")
+KERNELS = ("serial", "parallel", "partitioned")
+#: on a multi-core CPU the partitioned kernel is the default from this many grains when every
+#: force term works grain by grain (else the parallel kernel from PARALLEL_ABOVE). Measured on
+#: the 2-core machine (benchmarks/dem_throughput.py --kernels serial partitioned --threads 2,
+#: steps/s): box 300 6.0e4 / 2.5e4, box 1000 1.8e4 / 3.1e4, drum2d N = 1137 1.7e4 / 3.9e4,
+#: box 10k 2197 / 3739, box 36k ~550 / 1006, mixer case 1 960 / 1387, thesis drum3d 311 / 639
+PARTITIONED_ABOVE = 1000
 #: on a multi-core CPU the parallel kernel is the default from this many grains. Measured on the
 #: 2-core reference machine (benchmarks/dem_throughput.py --threads 2, serial / parallel
 #: steps/s): drum2d N = 1137 2.2e4 / 4.5e3, box 10k 2219 / 1658, box 36k 576 / 704, box 100k
@@ -72,6 +83,9 @@ REORDER_GAIN = 1.5
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
 CAP_PAIRS = {2: 12, 3: 24}
+#: a partitioned-kernel barrier gives up after this many polls (tens of seconds; a step's
+#: imbalance is milliseconds): Taichi ran the partitions one after another, not side by side
+BARRIER_SPINS = 2 ** 30
 CAP_GEOMETRY = {2: 10, 3: 20}
 
 
@@ -91,7 +105,7 @@ class _EveryChunk:
 class Simulation:
     #: the kernel's name and flag: a checkpoint of the other kernel keeps this run's
     #: (checkpoint.restore; the lists and force terms name their own kernel-specific parts)
-    KERNEL_SPECIFIC = ("kernel", "serial")
+    KERNEL_SPECIFIC = ("kernel", "serial", "parts")
 
     def __init__(self, model, dt: float | None = None, unsafe: bool = False,
                  kernel: str | None = None, integrator=None, check_every: int = 200,
@@ -119,14 +133,31 @@ class Simulation:
         self.rotation = bool(mat.rotation)
         self.spin_n = 1 if d == 2 else 3
         arch = runtime.current()["arch"]
+        threads = runtime.current().get("threads") or 1
+        # the modules' force terms first: the partitioned kernel runs only per-grain terms
+        module_terms = [t for m in model.modules for t in m.force_terms(model)]
+        loop_terms = [t.name for t in module_terms if not t.per_grain]
         if kernel is None:
-            threads = runtime.current().get("threads") or 1
-            kernel = ("parallel" if arch != "cpu" or (threads > 1 and self.n >= PARALLEL_ABOVE)
-                      else "serial")
+            if arch != "cpu":
+                kernel = "parallel"
+            elif threads > 1 and not loop_terms and self.n >= PARTITIONED_ABOVE:
+                kernel = "partitioned"
+            elif threads > 1 and self.n >= PARALLEL_ABOVE:
+                kernel = "parallel"
+            else:
+                kernel = "serial"
         if kernel not in KERNELS:
             raise SSFInputError(f"kernel must be one of {', '.join(KERNELS)}; got {kernel!r}")
+        if kernel == "partitioned" and (arch != "cpu" or loop_terms):
+            raise SSFInputError("kernel 'partitioned' runs on the CPU with force terms that work "
+                                "grain by grain only; this scene has "
+                                + (f"the terms {', '.join(loop_terms)}" if loop_terms else f"arch {arch!r}")
+                                + "; allowed: kernel 'serial' or 'parallel'")
         self.kernel = kernel
         self.serial = kernel == "serial"
+        # partitions of the partitioned kernel: one per thread of Taichi's pool (each runs as
+        # its own task and they meet at barriers, so there must not be more than threads)
+        self.parts = int(threads) if kernel == "partitioned" else 0
         self.check_every = int(check_every)
         self.overlap_limit = float(overlap_limit)
         self.real = real = runtime.real()
@@ -159,14 +190,13 @@ class Simulation:
         # helical blade), else the default
         gcap = (geometry_capacity or model.info.get("geometry_capacity") or CAP_GEOMETRY[d]) if self.ng else 1
         self.nl = VerletList(s, self.grid, self.skin, cap, gcap,
-                             reverse=kernel == "parallel")
-        self.terms = [PairContacts(gather=kernel == "parallel")]
+                             reverse=kernel == "parallel", partitions=self.parts)
+        self.terms = [PairContacts(gather=kernel == "parallel", ghost=self.parts)]
         if self.ng:
             self.terms.append(GeometryContacts(normal_only=bool(model.info.get("geometry_normal_only"))))
         if model.walls:
             self.terms.append(WallContacts(model.walls))
-        for m in model.modules:
-            self.terms += list(m.force_terms(model))
+        self.terms += module_terms
         self.track_overlap = bool(track_overlap)
         for term in self.terms:
             if hasattr(term, "track_overlap"):
@@ -177,6 +207,12 @@ class Simulation:
         # motion poses at t and t + dt (at most 2 components: cos/sin of a rotation)
         self.poses = ti.Vector.field(2, ti.f64, (max(len(model.motions), 1), 2))
         # diagnostics
+        # partitioned kernel: barrier counter, steps done by a launch, stalled barrier flag
+        self._bar = ti.field(ti.i32, ())
+        self._done = ti.field(ti.i32, ())
+        self._stall = ti.field(ti.i32, ())
+        self._spin_limit = ti.field(ti.i32, ())
+        self._spin_limit[None] = BARRIER_SPINS
         self.nan_idx = ti.field(ti.i32, ())
         self.ke = ti.field(ti.f64, ())
         self.vmax2 = ti.field(ti.f64, ())
@@ -356,6 +392,61 @@ class Simulation:
             else:
                 if ti.static(self.ng > 0):
                     self._place_geometry(k - self.n, dt)
+
+    @ti.func
+    def _barrier(self):
+        """Wait until every partition has arrived (a spin on a sequentially consistent atomic
+        counter: what each partition wrote before it is visible to all after it)."""
+        target = (ti.atomic_add(self._bar[None], 1) // self.parts + 1) * self.parts
+        spins = 0
+        while ti.atomic_add(self._bar[None], 0) < target:
+            spins += 1
+            if spins > self._spin_limit[None]:   # a partner that never comes: the host raises
+                self._stall[None] = 1
+                break
+
+    @ti.kernel
+    def _steps_partitioned(self, t0: ti.f64, dt: ti.f64, n_steps: ti.i32):
+        """Up to n_steps steps in one launch, one task per partition (a contiguous range of
+        grains, balanced by force work at each list build, VerletList.cost): forces of its own grains (each pair
+        once; a reaction on a grain of a later partition goes to that partition's ghost
+        buffer), a barrier, its grains' ghost reactions gathered and the kick-drift, its share
+        of the geometry moved on, a barrier. Stops early when the list must be rebuilt; the
+        steps done are left in `_done`. Geometry must be at t0 on entry."""
+        self._bar[None] = 0
+        self._stall[None] = 0
+        for q in range(self.parts * PART_STRIDE):
+            if q % PART_STRIDE == 0:
+                p = q // PART_STRIDE
+                lo = self.nl.bounds[p]
+                hi = self.nl.bounds[p + 1]
+                k = 0
+                while k < n_steps:
+                    t = t0 + k * dt
+                    for i in range(lo, hi):
+                        self._clear_grain(i)
+                    for i in range(lo, hi):
+                        for term in ti.static(self.grain_terms):
+                            term.add_grain(i, t, dt)
+                    if ti.static(self.ng > 0):
+                        if p == 0:
+                            self._set_poses(t + dt, dt)
+                    self._barrier()
+                    if self._stall[None]:
+                        break
+                    for i in range(lo, hi):
+                        for term in ti.static(self.grain_terms):
+                            term.finish_grain(i)
+                        self.integrator.update_grain(i, dt)
+                    if ti.static(self.ng > 0):
+                        for g in range(p * self.ng // self.parts, (p + 1) * self.ng // self.parts):
+                            self._place_geometry(g, dt)
+                    self._barrier()
+                    k += 1
+                    if self.nl.rebuild[None] or self._stall[None]:
+                        break
+                if p == 0:
+                    self._done[None] = k
 
     @ti.kernel
     def _step_fused(self, t0: ti.f64, dt: ti.f64, n_steps: ti.i32):

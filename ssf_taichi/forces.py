@@ -28,6 +28,7 @@ import taichi as ti
 
 from .contact import normal_force, spin_velocity, tangential_force, torque, viscous_coefficient
 from .material import BED_FACTOR
+from .neighbours import PART_STRIDE
 
 
 @ti.data_oriented
@@ -215,14 +216,21 @@ class _ContactTerm(PerGrainTerm):
 
 @ti.data_oriented
 class PairContacts(_ContactTerm):
-    """Grain-grain contacts along the half Verlet list (mu_pp, gamma_pp)."""
+    """Grain-grain contacts along the half Verlet list (mu_pp, gamma_pp). Reactions on j: stored
+    directly (serial kernel), kept per pair and gathered (gather=True, the parallel kernel), or,
+    for the partitioned kernel (ghost = P partitions of the VerletList), stored directly when j
+    lies in i's partition (only that partition's task writes its grains) and otherwise into i's
+    partition's ghost buffer gf / gt[home_i * N + j], which j's partition adds and zeroes after
+    the barrier (`finish_grain`). Pairs have j > i, so ghosts only go to later partitions."""
     name = "pairs"
 
-    #: what only the parallel kernel builds (gather=True): see VerletList.KERNEL_SPECIFIC
-    KERNEL_SPECIFIC = ("gather", "pf", "ptn")
+    #: what only the parallel (gather=True) or partitioned (ghost=P) kernel builds: see
+    #: VerletList.KERNEL_SPECIFIC
+    KERNEL_SPECIFIC = ("gather", "pf", "ptn", "ghost", "gf", "gt")
 
-    def __init__(self, gather: bool = False):
+    def __init__(self, gather: bool = False, ghost: int = 0):
         self.gather = bool(gather)
+        self.ghost = int(ghost)
 
     def bind(self, sim):
         super().bind(sim)
@@ -230,12 +238,16 @@ class PairContacts(_ContactTerm):
             n = max(self.s.n, 1) * self.nl.cap
             self.pf = ti.Vector.field(self.s.dim, self.s.real, n)
             self.ptn = ti.Vector.field(self.s.spin_n, self.s.real, n) if self.s.rotation else None
+        if self.ghost > 1:
+            n = max(self.s.n, 1) * (self.ghost - 1)
+            self.gf = ti.Vector.field(self.s.dim, self.s.real, n)
+            self.gt = ti.Vector.field(self.s.spin_n, self.s.real, n) if self.s.rotation else None
 
     def nbytes(self) -> int:
-        if not self.gather:
-            return 0
         b = 8 if self.s.real == ti.f64 else 4
-        return max(self.s.n, 1) * self.nl.cap * b * (self.s.dim + (self.s.spin_n if self.s.rotation else 0))
+        per = b * (self.s.dim + (self.s.spin_n if self.s.rotation else 0))
+        slots = self.nl.cap if self.gather else max(self.ghost - 1, 0)
+        return max(self.s.n, 1) * slots * per
 
     @ti.func
     def pair(self, i, j, dt):
@@ -263,9 +275,23 @@ class PairContacts(_ContactTerm):
                 if ti.static(s.rotation):
                     self.ptn[p] = tn
             elif hit:
-                s.f[j] -= fc
-                if ti.static(s.rotation):
-                    s.tq[j] -= s.radius[j] * tn
+                if ti.static(self.ghost > 1):
+                    # plain load-and-store (`-=` is an atomic in a parallel loop): only the
+                    # partition of i writes these entries
+                    h = nl.home[i]
+                    if j < nl.bounds[h + 1]:
+                        s.f[j] = s.f[j] - fc
+                        if ti.static(s.rotation):
+                            s.tq[j] = s.tq[j] - s.radius[j] * tn
+                    else:
+                        q = h * s.n + j
+                        self.gf[q] = self.gf[q] - fc
+                        if ti.static(s.rotation):
+                            self.gt[q] = self.gt[q] - s.radius[j] * tn
+                else:
+                    s.f[j] -= fc
+                    if ti.static(s.rotation):
+                        s.tq[j] -= s.radius[j] * tn
             ov = ti.max(ov, ovk)
         self.add_to_grain(i, fi, tqi, ov)
 
@@ -289,13 +315,34 @@ class PairContacts(_ContactTerm):
             s.f[j] = s.f[j] + fj   # j's own iteration: no atomic needed
             if ti.static(s.rotation):
                 s.tq[j] = s.tq[j] + s.radius[j] * tqj
+        if ti.static(self.ghost > 1):
+            s = self.s
+            fj = ti.zero(s.f[j])
+            tqj = ti.Vector.zero(s.real, s.spin_n)
+            for h in range(self.nl.home[j]):
+                q = h * s.n + j
+                fj += self.gf[q]
+                self.gf[q] = ti.zero(fj)
+                if ti.static(s.rotation):
+                    tqj += self.gt[q]
+                    self.gt[q] = ti.zero(tqj)
+            s.f[j] = s.f[j] + fj
+            if ti.static(s.rotation):
+                s.tq[j] = s.tq[j] + tqj
 
     @ti.func
     def apply(self, t, dt):
         s = self.s
-        for i in range(s.n):
-            self.grain(i, dt)
-        if ti.static(self.gather):
+        if ti.static(self.ghost > 1):   # one task per partition (its stores are plain)
+            for q in range(self.ghost * PART_STRIDE):
+                if q % PART_STRIDE == 0:
+                    p = q // PART_STRIDE
+                    for i in range(self.nl.bounds[p], self.nl.bounds[p + 1]):
+                        self.grain(i, dt)
+        else:
+            for i in range(s.n):
+                self.grain(i, dt)
+        if ti.static(self.gather or self.ghost > 1):
             for j in range(s.n):
                 self.finish_grain(j)
 

@@ -19,7 +19,7 @@ import time
 
 import taichi as ti
 
-from .errors import SSFInputError
+from .errors import SimulationError, SSFInputError
 
 
 @ti.data_oriented
@@ -63,6 +63,21 @@ class LeapFrog:
         if sim.serial:
             sim._step_fused(sim.t, sim.dt, n)
             sim.step_count += n
+        elif sim.parts:
+            if sim.ng:
+                sim._geometry_kernel(sim.t, sim.dt)
+            while n > 0:
+                if sim.nl.rebuild[None]:
+                    sim._rebuild_kernel(sim.t, sim.dt, 0)
+                sim._steps_partitioned(sim.t, sim.dt, n)
+                done = int(sim._done[None])
+                sim.step_count += done
+                n -= done
+                if sim._stall[None]:
+                    raise SimulationError(
+                        f"step {sim.step_count}, t = {sim.t:.6g} s: the partitioned kernel's "
+                        f"{sim.parts} partitions did not run side by side (a barrier timed out); "
+                        "use kernel 'serial' or 'parallel', or fewer CPU threads")
         else:
             if sim.ng:   # each step leaves the geometry at the next step's time; bring it to t
                 sim._geometry_kernel(sim.t, sim.dt)

@@ -116,6 +116,7 @@ def _check_args(a: dict) -> dict:
         v.refuse("arch", "cuda", "cpu or auto on this machine (no NVIDIA device found)", "is not available")
     v.choice("precision", a["precision"], runtime.PRECISIONS)
     out["seed"] = v.integer("seed", a["seed"], lo=0, hi=2 ** 31 - 1)
+    out["threads"] = v.integer("threads", a["threads"], lo=1, hi=4096, allow_none=True)
     out["dt"] = v.real("dt", a["dt"], lo=0.0, lo_open=True, unit="s", allow_none=True)
     out["metrics_every_s"] = v.real("metrics_every_s", a["metrics_every_s"], lo=0.0, lo_open=True,
                                     unit="s", allow_none=True)
@@ -231,15 +232,16 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
               dt: float | None = None, unsafe: bool = False, progress: bool = True,
               metrics_every_s: float | None = None, stop_when=None, log=print,
               overwrite: bool = False, resume: bool = False,
-              checkpoint_every_s: float | None = None) -> dict:
+              checkpoint_every_s: float | None = None, threads: int | None = None) -> dict:
     """Run a scene; see the module docstring. `stop_when(row) -> bool` (optional) ends the run
-    early after a metrics sample (e.g. once the entropy passes a threshold)."""
+    early after a metrics sample (e.g. once the entropy passes a threshold). `threads`: CPU
+    threads (default: TI_CPU_MAX_NUM_THREADS, else every core)."""
     a = _check_args(dict(scene_name=scene_name, overrides=overrides, rotations=rotations,
                          duration_s=duration_s, out_dir=out_dir, frames=frames, movie=movie,
                          live=live, arch=arch, precision=precision, seed=seed, dt=dt, unsafe=unsafe,
                          progress=progress, metrics_every_s=metrics_every_s, stop_when=stop_when,
                          log=log, overwrite=overwrite, resume=resume,
-                         checkpoint_every_s=checkpoint_every_s))
+                         checkpoint_every_s=checkpoint_every_s, threads=threads))
     ck = None
     scene = load_scene(a["scene_name"])
     if a["resume"]:
@@ -275,7 +277,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     t_start = time.perf_counter()
     warnings_ = []
     try:   # until the run starts: a refusal or a stop leaves no folder behind
-        runtime.init(concrete, precision, seed=seed)
+        runtime.init(concrete, precision, seed=seed, cpu_threads=a["threads"])
         ctx = Context(seed=seed, arch=concrete, precision=precision, dt=dt, unsafe=unsafe, log=log)
         t_setup = time.perf_counter()
         setup = scene.build(params, ctx)

@@ -48,7 +48,7 @@ def _run(model, kernel, steps=600):
     return sim.state(), sim
 
 
-@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+@pytest.mark.parametrize("kernel", ["serial", "parallel", "partitioned"])
 def test_kernels_are_deterministic(bed, kernel):
     a, sim = _run(bed, kernel)
     b, _ = _run(bed, kernel)
@@ -57,10 +57,23 @@ def test_kernels_are_deterministic(bed, kernel):
         np.testing.assert_array_equal(a[k], b[k])
 
 
-@pytest.mark.parametrize("kernel", ["parallel"])
+def _cross_partition_pairs(sim) -> int:
+    """Grain pairs of the list whose grains lie in different partitions (their reactions go
+    through the ghost buffers); asserts that the partitioned kernel has one partition per
+    thread of Taichi's pool."""
+    from ssf_taichi import runtime
+    assert sim.parts == runtime.current()["threads"]
+    home = sim.nl.home.to_numpy()[:sim.n]
+    i, j = sim._grain_pairs()
+    return int(np.count_nonzero(home[i] != home[j]))
+
+
+@pytest.mark.parametrize("kernel", ["parallel", "partitioned"])
 def test_serial_and_parallel_kernels_agree(bed, kernel):
     a, _ = _run(bed, "serial", 200)
-    b, _ = _run(bed, kernel, 200)
+    b, sim = _run(bed, kernel, 200)
+    if kernel == "partitioned" and sim.parts > 1:
+        assert _cross_partition_pairs(sim) > 10
     scale = np.abs(a["v"]).max()
     assert np.abs(a["v"] - b["v"]).max() < 1e-9 * scale
     assert np.abs(a["x"] - b["x"]).max() < 1e-12
@@ -88,12 +101,16 @@ def _paddle_bed():
     return b.finalize((-3 * D, -3 * D, -D), (9 * D, 9 * D, 10 * D))
 
 
-def test_kernels_agree_with_moving_geometry():
-    """A turning paddle stirs the heap: both kernels give the same trajectory to round-off
-    (geometry velocity, contact with moving particles, rebuilds flagged by geometry motion)."""
+@pytest.mark.parametrize("kernel", ["parallel", "partitioned"])
+def test_kernels_agree_with_moving_geometry(kernel):
+    """A turning paddle stirs the heap: every kernel gives the serial one's trajectory to
+    round-off (geometry velocity, contact with moving particles, rebuilds flagged by geometry
+    motion; the partitioned kernel: reactions across partitions, geometry moved in shares)."""
     model = _paddle_bed()
     a, sa = _run(model, "serial", 400)
-    b, sb = _run(model, "parallel", 400)
+    b, sb = _run(model, kernel, 400)
+    if kernel == "partitioned" and sb.parts > 1:
+        assert _cross_partition_pairs(sb) > 10
     assert sa.nl.builds[None] > 2
     moved = np.abs(a["x"] - model.x).max()
     assert moved > 0.2 * D                              # the paddle did push grains
@@ -103,7 +120,7 @@ def test_kernels_agree_with_moving_geometry():
     np.testing.assert_allclose(sb.x.to_numpy()[sb.n:], sa.x.to_numpy()[sa.n:], rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+@pytest.mark.parametrize("kernel", ["serial", "parallel", "partitioned"])
 def test_verlet_list_misses_no_contact_between_rebuilds(bed, kernel):
     from ssf_taichi.engine import Simulation
     sim = Simulation(bed, kernel=kernel)
@@ -235,7 +252,7 @@ def test_user_dt_above_a_module_limit_is_refused():
     assert Simulation(model).dt <= 0.5e-6
 
 
-@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+@pytest.mark.parametrize("kernel", ["serial", "parallel", "partitioned"])
 def test_head_on_approach_is_caught_by_the_skin_criterion(kernel):
     """Two grains start with a surface gap of 1.5 skins, outside each other's list, and fly at
     each other (no gravity): the list must be rebuilt before they touch (each may move at most
@@ -286,7 +303,9 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
 
 
 @pytest.mark.parametrize("saved,resumed,flags", [("parallel", "serial", "parallel"), ("serial", "parallel", "serial"),
-                                                 ("parallel", "serial", "serial")])
+                                                 ("parallel", "serial", "serial"),
+                                                 ("partitioned", "parallel", "partitioned"),
+                                                 ("serial", "partitioned", "serial")])
 def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     """A run checkpointed with one kernel (one thread count) resumes with the other: what only
     the saved kernel builds is skipped, the list is rebuilt, and the run follows to round-off.
@@ -311,3 +330,71 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     assert np.abs(a["x"] - model.x).max() > 0.1 * D
     assert np.abs(a["v"] - b["v"]).max() < 1e-8 * np.abs(a["v"]).max()
     assert np.abs(a["x"] - b["x"]).max() < 1e-11
+
+
+def test_partitions_cover_the_grains_in_balanced_ranges(bed):
+    """The partitioned kernel's partitions are contiguous ranges that cover every grain once
+    (bounds from 0 to N, home[i] the range holding i) and split the force work evenly: each
+    holds within two grains' work of its share (VerletList.cost)."""
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.neighbours import COST_GRAIN, COST_TOUCH
+    sim = Simulation(bed, kernel="partitioned")
+    sim.advance(50)
+    n, p = sim.n, sim.parts
+    bounds = sim.nl.bounds.to_numpy()
+    assert bounds[0] == 0 and bounds[-1] == n and np.all(np.diff(bounds) >= 0)
+    home = sim.nl.home.to_numpy()[:n]
+    np.testing.assert_array_equal(home, np.searchsorted(bounds, np.arange(n), side="right") - 1)
+    work = (COST_GRAIN + sim.nl.n_nbr.to_numpy()[:n] + sim.nl.n_gnbr.to_numpy()[:n]
+            + COST_TOUCH * sim.nl.n_touch.to_numpy()[:n])
+    share = np.add.reduceat(work, bounds[:-1]) if p > 1 else np.array([work.sum()])
+    assert np.abs(share - work.sum() / p).max() <= 2 * work.max()
+    # n_touch counts the pairs that touch now (the list also holds pairs within the skin)
+    i, j = sim._grain_pairs()
+    x, r = sim.x.to_numpy()[:n], sim.radius.to_numpy()[:n]
+    touching = np.linalg.norm(x[i] - x[j], axis=1) < r[i] + r[j]
+    assert 0 < touching.sum() < len(i)
+
+
+def test_default_kernel_follows_size_threads_and_terms():
+    """On a multi-core CPU the default is the partitioned kernel from PARTITIONED_ABOVE grains,
+    the serial one below; a scene with a force term that does not work grain by grain (bonds)
+    gets the parallel kernel from PARALLEL_ABOVE, and asking it for 'partitioned' is refused
+    naming the kernel and what is allowed."""
+    from ssf_taichi import runtime
+    from ssf_taichi.engine import PARALLEL_ABOVE, PARTITIONED_ABOVE, Simulation
+    from ssf_taichi.modules.bonds import BondModule, BondParams
+    if runtime.current()["threads"] < 2:
+        pytest.skip("needs a CPU thread pool of two or more")
+
+    def lattice(n, *modules):
+        k = int(np.ceil(n ** (1 / 3)))
+        g = (np.arange(k) + 0.5) * 1.05 * D
+        x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T[:n]
+        b = ModelBuilder(3, WHEAT)
+        b.add_grains(x)
+        for m in modules:
+            b.add_module(m)
+        return b.finalize((0.0,) * 3, (k * 1.05 * D,) * 3)
+
+    assert Simulation(lattice(PARTITIONED_ABOVE)).kernel == "partitioned"
+    assert Simulation(lattice(PARTITIONED_ABOVE - 1)).kernel == "serial"
+    bonded = lattice(PARALLEL_ABOVE, BondModule(BondParams(0.02, 0.1, gap_m=0.1 * D)))
+    assert Simulation(bonded).kernel == "parallel"
+    with pytest.raises(SSFInputError, match="kernel 'partitioned'.*bonds.*allowed: kernel 'serial' or 'parallel'"):
+        Simulation(bonded, kernel="partitioned")
+
+
+def test_a_barrier_that_times_out_stops_the_run_with_an_error(bed):
+    """If the partitions ever ran one after another (not side by side), a barrier would wait
+    for ever: it gives up after a limit of polls and the run stops with a SimulationError that
+    says what to do, instead of hanging (the limit lowered to one poll here)."""
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.errors import SimulationError
+    sim = Simulation(bed, kernel="partitioned")
+    if sim.parts < 2:
+        pytest.skip("needs a CPU thread pool of two or more")
+    sim.advance(10)
+    sim._spin_limit[None] = 0
+    with pytest.raises(SimulationError, match="partitions did not run side by side.*kernel 'serial' or 'parallel'"):
+        sim.advance(2000)

@@ -48,7 +48,7 @@ def _cell_keys(sim, x):
     return (c[:, 0] * sim.grid.shape[1] + c[:, 1]) * sim.grid.shape[2] + c[:, 2]
 
 
-@pytest.mark.parametrize("kernel", ["serial", "parallel"])
+@pytest.mark.parametrize("kernel", ["serial", "parallel", "partitioned"])
 def test_reordered_run_follows_the_plain_one(kernel):
     from ssf_taichi.engine import Simulation
     from ssf_taichi.trajectory import TrajectoryRecorder

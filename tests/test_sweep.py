@@ -126,20 +126,21 @@ def test_runs_go_in_priority_order(tmp_path):
 
 def test_one_thread_workers_get_the_serial_kernel():
     """Sweep workers run Taichi with one thread (TI_CPU_MAX_NUM_THREADS=1): the engine must see
-    that thread count, not the machine's cores, or it picks the parallel kernel for large beds and
-    runs it on one thread (slower than the serial kernel)."""
+    that thread count, not the machine's cores, or it picks a multi-threaded kernel for large beds
+    and runs it on one thread (slower than the serial kernel)."""
     import os
     import subprocess
     import sys
     code = ("import numpy as np\n"
             "from ssf_taichi import runtime\n"
-            "from ssf_taichi.engine import PARALLEL_ABOVE, Simulation\n"
+            "from ssf_taichi.engine import PARALLEL_ABOVE, PARTITIONED_ABOVE, Simulation\n"
             "from ssf_taichi.material import WHEAT\n"
             "from ssf_taichi.model import ModelBuilder\n"
             "runtime.init('cpu', 'f64')\n"
-            "d = 1.05 * WHEAT.d_p; k = int(np.ceil((PARALLEL_ABOVE + 1) ** (1 / 3)))\n"
+            "n = max(PARALLEL_ABOVE, PARTITIONED_ABOVE) + 1\n"
+            "d = 1.05 * WHEAT.d_p; k = int(np.ceil(n ** (1 / 3)))\n"
             "g = (np.arange(k) + 0.5) * d\n"
-            "x = np.array(np.meshgrid(g, g, g, indexing='ij')).reshape(3, -1).T[:PARALLEL_ABOVE + 1]\n"
+            "x = np.array(np.meshgrid(g, g, g, indexing='ij')).reshape(3, -1).T[:n]\n"
             "b = ModelBuilder(3, WHEAT); b.add_grains(x)\n"
             "m = b.finalize((0.0,) * 3, (k * d,) * 3)\n"
             "print(runtime.current()['threads'], Simulation(m).kernel)\n")
@@ -150,4 +151,4 @@ def test_one_thread_workers_get_the_serial_kernel():
         assert r.returncode == 0, r.stderr[-2000:]
         out[threads] = r.stdout.split()[-2:]
     assert out["1"] == ["1", "serial"]
-    assert out["2"] == ["2", "parallel"]
+    assert out["2"] == ["2", "partitioned"]
