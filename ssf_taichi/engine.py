@@ -423,6 +423,9 @@ class Simulation:
                 k = 0
                 while k < n_steps:
                     t = t0 + k * dt
+                    for term in ti.static(self.grain_terms):
+                        if ti.static(hasattr(term, "begin_partition")):
+                            term.begin_partition(p)
                     for i in range(lo, hi):
                         self._clear_grain(i)
                     for i in range(lo, hi):

@@ -221,12 +221,13 @@ class PairContacts(_ContactTerm):
     for the partitioned kernel (ghost = P partitions of the VerletList), stored directly when j
     lies in i's partition (only that partition's task writes its grains) and otherwise into i's
     partition's ghost buffer gf / gt[home_i * N + j], which j's partition adds and zeroes after
-    the barrier (`finish_grain`). Pairs have j > i, so ghosts only go to later partitions."""
+    the barrier (`finish_grain`) up to the highest grain that received one (gmax). Pairs have
+    j > i, so ghosts only go to later partitions."""
     name = "pairs"
 
     #: what only the parallel (gather=True) or partitioned (ghost=P) kernel builds: see
     #: VerletList.KERNEL_SPECIFIC
-    KERNEL_SPECIFIC = ("gather", "pf", "ptn", "ghost", "gf", "gt")
+    KERNEL_SPECIFIC = ("gather", "pf", "ptn", "ghost", "gf", "gt", "gmax")
 
     def __init__(self, gather: bool = False, ghost: int = 0):
         self.gather = bool(gather)
@@ -242,6 +243,9 @@ class PairContacts(_ContactTerm):
             n = max(self.s.n, 1) * (self.ghost - 1)
             self.gf = ti.Vector.field(self.s.dim, self.s.real, n)
             self.gt = ti.Vector.field(self.s.spin_n, self.s.real, n) if self.s.rotation else None
+            # highest grain that received a ghost from each partition this step (-1: none)
+            self.gmax = ti.field(ti.i32, self.ghost)
+            self.gmax.fill(-1)
 
     def nbytes(self) -> int:
         b = 8 if self.s.real == ti.f64 else 4
@@ -285,6 +289,7 @@ class PairContacts(_ContactTerm):
                             s.tq[j] = s.tq[j] - s.radius[j] * tn
                     else:
                         q = h * s.n + j
+                        self.gmax[h] = ti.max(self.gmax[h], j)
                         self.gf[q] = self.gf[q] - fc
                         if ti.static(s.rotation):
                             self.gt[q] = self.gt[q] - s.radius[j] * tn
@@ -298,6 +303,13 @@ class PairContacts(_ContactTerm):
     @ti.func
     def add_grain(self, i, t, dt):
         self.grain(i, dt)
+
+    @ti.func
+    def begin_partition(self, p):
+        """Partitioned kernel, before partition p's forces: its ghosts start empty (the other
+        partitions read gmax[p] only after the next barrier)."""
+        if ti.static(self.ghost > 1):
+            self.gmax[p] = -1
 
     @ti.func
     def finish_grain(self, j):
@@ -320,6 +332,8 @@ class PairContacts(_ContactTerm):
             fj = ti.zero(s.f[j])
             tqj = ti.Vector.zero(s.real, s.spin_n)
             for h in range(self.nl.home[j]):
+                if j > self.gmax[h]:
+                    continue   # partition h wrote no ghost this far up (all above are zero)
                 q = h * s.n + j
                 fj += self.gf[q]
                 self.gf[q] = ti.zero(fj)
@@ -337,6 +351,7 @@ class PairContacts(_ContactTerm):
             for q in range(self.ghost * PART_STRIDE):
                 if q % PART_STRIDE == 0:
                     p = q // PART_STRIDE
+                    self.begin_partition(p)
                     for i in range(self.nl.bounds[p], self.nl.bounds[p + 1]):
                         self.grain(i, dt)
         else:

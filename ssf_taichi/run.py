@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import platform
 import signal
 import sys
@@ -173,6 +174,18 @@ def _early_rotation_check(scene, params, rotations):
                         "needs a turning drum (rpm = 0)")
 
 
+def busy_cores_warning(kernel: str, threads: int, load: float | None, cores: int) -> str | None:
+    """A warning when a partitioned run starts on cores that other processes keep busy: its
+    threads meet at barriers every step, and one whose partner has been descheduled spins on its
+    core (docs/model.md 1.7). `load`: the 1-minute load average, which counts this run itself."""
+    if kernel != "partitioned" or threads < 2 or load is None or load - 1.0 + threads <= cores + 0.5:
+        return None
+    return (f"the CPU is busy (load average {load:.1f} on {cores} cores) and this run uses {threads} "
+            "threads: the partitioned kernel's threads wait for each other on shared cores, which "
+            "can make it slower than one thread; give each run one thread (--threads 1) when "
+            "several share the cores")
+
+
 def _entropy_warning(setup) -> str | None:
     """A warning when the entropy grid has too few cells or too few grains per cell for the
     entropy of mixing to mean much (small N)."""
@@ -314,6 +327,13 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
         from .engine import Simulation
         sim = (setup.simulation or Simulation)(model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
+        try:
+            load = os.getloadavg()[0]
+        except (AttributeError, OSError):
+            load = None
+        w = busy_cores_warning(sim.kernel, runtime.current()["threads"] or 1, load, os.cpu_count() or 1)
+        if w:
+            warnings_.append(w)
         setup_s = time.perf_counter() - t_setup
         n_steps = int(round(duration_s / sim.dt))
         metrics_every_s = a["metrics_every_s"] or (duration_s / 100 if duration_s > 0 else 1.0)
@@ -359,7 +379,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                    duration_s=duration_s, rotations=(duration_s * abs(setup.omega) / (2 * math.pi)
                                                      if setup.omega else None),
                    steps=0, wall_time_s=None, particle_steps_per_s=None, setup_time_s=setup_s,
-                   kernel=sim.kernel, integrator=sim.integrator.name, live_window=live_state, versions=_versions(),
+                   kernel=sim.kernel, threads=runtime.current()["threads"], integrator=sim.integrator.name, live_window=live_state, versions=_versions(),
                    timing_note="wall_time_s counts DEM stepping only: JIT compilation (warm-up), "
                                "settling, sampling, rendering and writing are excluded; "
                                "particle_steps_per_s counts grains (geometry particles separately)",

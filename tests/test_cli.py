@@ -68,6 +68,13 @@ def test_bad_value_names_the_range(capsys, isolated, setting, needle):
     assert not (isolated / "o").exists()
 
 
+def test_zero_threads_is_refused(capsys, isolated):
+    code, _, err = run_main(capsys, "scene", "drum2d", "--threads", "0", "--out", str(isolated / "o"))
+    assert code == 2
+    assert "threads" in err and "[1, 4096]" in err
+    assert not (isolated / "o").exists()
+
+
 def test_set_without_equals_is_refused(capsys, isolated):
     code, _, err = run_main(capsys, "scene", "drum2d", "--set", "diameter")
     assert code == 2 and "KEY=VALUE" in err
@@ -137,7 +144,7 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
     out = tmp_path / "run"
     res = _python_m(["scene", "drum2d", "--set", "n_particles=150", "--set", "diameter=0.15",
                      "--duration", "0.05", "--frames", "3", "--movie", "gif", "--out", str(out),
-                     "--no-progress"], {"SSF_CACHE": str(ssf_cache)}, tmp_path)
+                     "--no-progress", "--threads", "1"], {"SSF_CACHE": str(ssf_cache)}, tmp_path)
     assert res.returncode == 0, res.stderr[-3000:]
     assert (out / "frames" / "frame_00000.png").stat().st_size > 0
     assert len(list((out / "frames").glob("frame_*.png"))) == 3
@@ -165,6 +172,7 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
         assert key in s, key
     assert s["scene"] == "drum2d" and s["arch"] == "cpu" and s["precision"] == "f64"
     assert s["particles"] == 150 and s["seed"] == 0
+    assert s["threads"] == 1 and s["kernel"] == "serial"     # --threads reached Taichi's pool
     assert s["parameters"]["diameter"] == {"value": 0.15, "unit": "m"}
     assert s["parameters"]["n_particles"]["value"] == 150
     assert s["steps"] == round(0.05 / s["dt_s"])
@@ -192,3 +200,17 @@ def test_verify_case_selection_and_exit_status(capsys, isolated, monkeypatch):
     assert code == 1 and "FAILED cases: broken" in out
     rep = json.loads((isolated / "v1" / "report.json").read_text())
     assert list(rep["cases"]) == ["broken"] and rep["cases"]["broken"]["status"] == "failed"
+
+
+def test_busy_cores_warning_only_for_a_partitioned_run_on_shared_cores():
+    """The warning counts the run itself in the load average: an idle 2-core machine (load 1)
+    with a 2-thread partitioned run stays quiet; two other runs on it (load 3) are warned
+    about, with the remedy; one-thread and serial runs are never warned."""
+    from ssf_taichi.run import busy_cores_warning
+    assert busy_cores_warning("partitioned", 2, 1.0, 2) is None
+    w = busy_cores_warning("partitioned", 2, 3.0, 2)
+    assert w and "load average 3.0 on 2 cores" in w and "--threads 1" in w
+    assert busy_cores_warning("partitioned", 1, 3.0, 2) is None
+    assert busy_cores_warning("serial", 2, 9.0, 2) is None
+    assert busy_cores_warning("partitioned", 2, None, 2) is None
+    assert busy_cores_warning("partitioned", 4, 3.0, 8) is None

@@ -440,6 +440,11 @@ MUTANTS: tuple[Mutant, ...] = (
       "if j < nl.bounds[h]:",
       "partitioned kernel: every reaction goes to the ghost buffer, and those on grains of "
       "i's own partition are never gathered"),
+    M("forces.ghost_window_short", F,
+      "if j > self.gmax[h]:",
+      "if j >= self.gmax[h]:",
+      "partitioned kernel: the highest grain that received a ghost reaction is left out of the "
+      "gather (and its ghost never cleared)"),
     M("neighbours.partition_home_first", NB,
       "                    self.home[i] = p",
       "                    self.home[i] = 0",
