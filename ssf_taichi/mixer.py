@@ -160,7 +160,7 @@ def _builder(material, omega, geom, spacing, d_b):
     for w in walls():
         b.add_wall(w)
     rot = Rotation(center=(0.0, 0.0, 0.0), omega=-omega, axis=(0.0, 0.0, 1.0))
-    b.add_geometry(geom, motion=b.add_motion(rot), tag=-1)
+    b.add_geometry(geom, radius=0.5 * d_b, motion=b.add_motion(rot), tag=-1)
     b.info["geometry_normal_only"] = True     # the blade only pushes (ch. 4)
     b.info["geometry_capacity"] = geometry_capacity(spacing, material.d_p, d_b)
     return b

@@ -178,6 +178,23 @@ def test_helix_mixer_scene_runs_and_reports_pept(tmp_path, monkeypatch):
     assert main(["pept", str(tmp_path / "nothing")]) == 2
 
 
+def test_blade_particles_have_their_own_diameter_not_the_grains(tmp_path, monkeypatch):
+    """Blade, axis and arm particles are blade_particle_d across whatever the substrate
+    (regression: they took the grain radius, so peas met a blade 9.4 mm thick that their fill,
+    which keeps clear of 4.9 mm particles, overlapped, and case 5 could not start)."""
+    from ssf_taichi.run import run_scene
+    d_b = 3.0e-3
+    geom = mixer.blade_points(0.01, d_b)[::40]
+    for mat in (WHEAT, PEA):
+        model = mixer._builder(mat, 0.0, geom, mixer.SPACING, d_b).finalize(*mixer.box(d_b))
+        np.testing.assert_array_equal(model.geom_radius, 0.5 * d_b)
+    monkeypatch.setenv("SSF_CACHE", str(tmp_path / "cache"))
+    summ = run_scene("helix_mixer", {"case": 5, "n_particles": 300, "settle_time": 0.2, "store_every": 0.0},
+                     duration_s=0.02, out_dir=tmp_path / "pea", frames=0, movie="none", progress=False,
+                     log=lambda s: None)
+    assert summ["status"] == "completed" and summ["parameters_si"]["substrate"] == "pea"
+
+
 def test_cases_select_table_4_ii():
     from ssf_taichi.scene import load_scene
     sc = load_scene("helix_mixer")

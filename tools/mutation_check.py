@@ -440,6 +440,11 @@ MUTANTS: tuple[Mutant, ...] = (
       "if j < nl.bounds[h]:",
       "partitioned kernel: every reaction goes to the ghost buffer, and those on grains of "
       "i's own partition are never gathered"),
+    M("mixer.blade_takes_grain_radius", MX,
+      "b.add_geometry(geom, radius=0.5 * d_b, motion",
+      "b.add_geometry(geom, motion",
+      "blade, axis and arm particles take the grain radius instead of blade_particle_d / 2 "
+      "(peas meet a blade twice as thick)"),
     M("forces.ghost_window_short", F,
       "if j > self.gmax[h]:",
       "if j >= self.gmax[h]:",
