@@ -92,6 +92,8 @@ class LeapFrog:
         sim = self.sim
         if sim.serial:
             sim._step_fused(sim.t, sim.dt, 0)
+        elif sim.parts:
+            sim._steps_partitioned(sim.t, sim.dt, 0)   # compiles; takes no step
         else:
             self.steps(1)  # a parallel step kernel compiles on its first step
         ti.sync()

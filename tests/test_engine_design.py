@@ -398,3 +398,19 @@ def test_a_barrier_that_times_out_stops_the_run_with_an_error(bed):
     sim._spin_limit[None] = 0
     with pytest.raises(SimulationError, match="partitions did not run side by side.*kernel 'serial' or 'parallel'"):
         sim.advance(2000)
+
+
+def test_partitioned_warmup_compiles_without_a_step(bed):
+    """The integrator contract: warmup() compiles what steps() runs without advancing (the
+    partitioned kernel launched for zero steps); the first real steps then follow the serial
+    kernel's to round-off."""
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(bed, kernel="partitioned")
+    x0 = sim.state()["x"]
+    assert sim.warmup() > 0
+    assert sim.step_count == 0
+    np.testing.assert_array_equal(sim.state()["x"], x0)
+    sim.advance(20)
+    ref = Simulation(bed, kernel="serial")
+    ref.advance(20)
+    assert np.abs(sim.state()["x"] - ref.state()["x"]).max() < 1e-13
