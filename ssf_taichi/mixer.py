@@ -41,6 +41,10 @@ WALL_ANGLE = math.atan((R_MAX - R_MIN) / HEIGHT)      # 21.8 deg from the vertic
 #: default distance between neighbouring geometry particles, m: a quarter of a 4.9 mm particle
 #: (surface bumps 2 % of a grain diameter; the thesis used ~0.3 mm along the blade, 8230 particles)
 SPACING = 0.25 * 4.9e-3
+#: fill lattices tried in turn (site distance / grain diameter): the loosest that holds the
+#: grains clear of the blade (1864 peas need a tighter one beside the 20 mm blade: 1858 sites
+#: at 1.15); the bed settles from it in any case
+FILL_SPACINGS = (1.15, 1.10, 1.06)
 
 
 def check_sheet(d_b: float, spacing: float, d_grain: float) -> None:
@@ -176,7 +180,14 @@ def mixer_model(material, n: int, omega: float, width: float, d_b: float = 4.9e-
     gx = geo["all"]
     gr = np.full(len(gx), 0.5 * d_b)
     rng = np.random.default_rng(seed)
-    x0 = fill.cubic_in_cone(R_MIN, R_MAX, HEIGHT, n, material.d_p, rng=rng, exclude=(gx, gr))
+    for k, lattice in enumerate(FILL_SPACINGS):   # the loosest lattice that holds the fill
+        try:
+            x0 = fill.cubic_in_cone(R_MIN, R_MAX, HEIGHT, n, material.d_p, spacing=lattice, rng=rng,
+                                    exclude=(gx, gr))
+            break
+        except SSFInputError:
+            if k == len(FILL_SPACINGS) - 1:
+                raise
     lo, hi = box(d_b)
     still = _builder(material.with_(rotation=False), 0.0, gx, spacing, d_b)
     still.add_grains(x0)

@@ -195,6 +195,26 @@ def test_blade_particles_have_their_own_diameter_not_the_grains(tmp_path, monkey
     assert summ["status"] == "completed" and summ["parameters_si"]["substrate"] == "pea"
 
 
+def test_thesis_pea_fill_fits_beside_the_large_blade(tmp_path, monkeypatch):
+    """Case 6 (1864 peas, 20 mm blade): the loosest fill lattice holds only 1858 sites clear of
+    the blade, so the fill takes the next one (mixer.FILL_SPACINGS) instead of refusing the
+    thesis' own fill; a fill that fits no lattice is still refused naming n_particles."""
+    from ssf_taichi import fill
+    from ssf_taichi.material import PEA
+    geo = mixer.geometry(0.020, D, mixer.SPACING)
+    ex = (geo["all"], np.full(len(geo["all"]), 0.5 * D))
+    with pytest.raises(SSFInputError, match="room for 1858"):
+        fill.cubic_in_cone(mixer.R_MIN, mixer.R_MAX, mixer.HEIGHT, 1864, PEA.d_p, spacing=mixer.FILL_SPACINGS[0], exclude=ex)
+    from ssf_taichi.run import run_scene
+    monkeypatch.setenv("SSF_CACHE", str(tmp_path / "cache"))
+    summ = run_scene("helix_mixer", {"case": 6, "settle_time": 0.02, "store_every": 0.0},
+                     duration_s=0.002, out_dir=tmp_path / "pea6", frames=0, movie="none", progress=False,
+                     log=lambda s: None)
+    assert summ["status"] == "completed" and summ["particles"] == 1864
+    with pytest.raises(SSFInputError, match="n_particles"):
+        mixer.mixer_model(PEA, 3000, 0.0, 0.020, settle_time_s=0.0)
+
+
 def test_cases_select_table_4_ii():
     from ssf_taichi.scene import load_scene
     sc = load_scene("helix_mixer")
