@@ -102,7 +102,8 @@ def main(argv=None):
         rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, mean_speed_mm_s=p.get("mean_speed_mm_s"),
                          mean_speed_top_mm_s=p.get("mean_speed_top_mm_s"),
                          mean_speed_interior_mm_s=p.get("mean_speed_interior_mm_s"),
-                         tracer_z_period_s=p.get("tracer_z_period_s"), blade_period_s=p.get("blade_period_s"),
+                         tracer_z_period_s=p.get("tracer_z_period_s"),
+                         tracer_z_fast_period_s=p.get("tracer_z_fast_period_s"), blade_period_s=p.get("blade_period_s"),
                          dem_wall_s=s.get("wall_time_s"), rotations=s.get("rotations"),
                          wall_s_per_rotation=(s["wall_time_s"] / s["rotations"]) if s.get("wall_time_s") and s.get("rotations") else None,
                          bed_angular_speed_rad_s=bed_turning(out / tag),
@@ -122,7 +123,8 @@ def main(argv=None):
         e = r["entropy_by_rotation"]
         print(f"{tag}: {r['status']}; entropy by rotation {', '.join(f'{k}: {v:.3f}' for k, v in e.items())}; "
               f"mean speed {r['mean_speed_mm_s']} mm/s (top {r['mean_speed_top_mm_s']}); tracer z period "
-              f"{r['tracer_z_period_s']} s (blade {r['blade_period_s']} s); bed turning {r['bed_angular_speed_rad_s']} "
+              f"{r['tracer_z_period_s']} s, below 4 blade periods {r.get('tracer_z_fast_period_s')} s "
+              f"(blade {r['blade_period_s']} s); bed turning {r['bed_angular_speed_rad_s']} "
               f"rad/s (blade {r['blade_angular_speed_rad_s']:.3g}); {r['wall_s_per_rotation']} s per rotation")
     for k, v in checks.items():
         print(k, v)

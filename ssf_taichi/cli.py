@@ -275,7 +275,8 @@ def _main(argv) -> int:
             res = pept_report(tr, args.out or f.parent, tracers=args.tracers,
                               top_thickness_m=None if args.top is None else args.top * 1e-3)
             print(f"mean speed {res['mean_speed_mm_s']:.3g} mm/s (top region {res['mean_speed_top_mm_s']} mm/s); "
-                  f"tracer z period {res['tracer_z_period_s']} s, blade period {res['blade_period_s']} s -> "
+                  f"tracer z period {res['tracer_z_period_s']} s (below 4 blade periods: "
+                  f"{res.get('tracer_z_fast_period_s')} s), blade period {res['blade_period_s']} s -> "
                   f"{Path(args.out or f.parent) / 'pept.json'}")
             return 0
         if args.command == "verify":

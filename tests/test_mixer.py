@@ -139,6 +139,23 @@ def test_pept_analysis_returns_known_speeds_frequencies_and_maps():
     assert res["mean_speed_mm_s"] == pytest.approx(5.0)
     assert res["tracer_z_period_s"] == pytest.approx(12.0, rel=0.01)
     assert res["blade_period_s"] == pytest.approx(12.0)
+    assert res["tracer_z_fast_period_s"] == pytest.approx(12.0, rel=0.01)
+
+
+def test_tracer_oscillation_at_the_blade_period_under_a_slow_circulation():
+    """Over a long run a tracer's z follows a slow circulation (here 150 s, 4x the amplitude)
+    with the blade-period oscillation (12 s) on top: the whole spectrum's peak is the
+    circulation, the peak among periods under FAST_PERIODS blade periods is the blade's."""
+    t = np.arange(0.0, 300.0, 0.25)
+    z = 0.04 * np.sin(2 * np.pi * t / 150.0) + 0.01 * np.sin(2 * np.pi * t / 12.0 + 0.3)
+    x = np.zeros((len(t), 2, 3))
+    x[:, 0, 2] = z
+    x[:, 1, 2] = z[::-1]
+    v = np.full((len(t), 2, 3), 1e-3)
+    res = pept.summary(t, x, v, 5 * 2 * np.pi / 60, [0, 1], 0.005)
+    assert res["tracer_z_period_s"] == pytest.approx(150.0, rel=0.05)
+    assert res["tracer_z_fast_period_s"] == pytest.approx(12.0, rel=0.01)
+    assert np.isnan(pept.dominant_frequency(t, z, f_min=10.0))      # nothing above the Nyquist-side cut
 
 
 def test_top_region_selects_grains_below_the_local_surface():

@@ -445,6 +445,11 @@ MUTANTS: tuple[Mutant, ...] = (
       "b.add_geometry(geom, motion",
       "blade, axis and arm particles take the grain radius instead of blade_particle_d / 2 "
       "(peas meet a blade twice as thick)"),
+    M("pept.fast_cut_dropped", PE,
+      "f_fast = f_blade / FAST_PERIODS if f_blade > 0 else 0.0",
+      "f_fast = 0.0",
+      "the tracers' z period below a few blade periods is the whole spectrum's peak again (the "
+      "slow circulation of a long run)"),
     M("forces.ghost_window_short", F,
       "if j > self.gmax[h]:",
       "if j >= self.gmax[h]:",
@@ -711,8 +716,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "    vr = -v[..., 0] * er[..., 0] - v[..., 1] * er[..., 1]",
       "radial velocity sign reversed in the vector maps"),
     M("pept.frequency_bin", PE,
-      "    k = int(np.argmax(P[1:])) + 1",
-      "    k = int(np.argmax(P[1:]))",
+      "    k = int(above[np.argmax(P[above])])",
+      "    k = int(above[np.argmax(P[above])]) - 1",
       "dominant frequency one bin low"),
     M("pept.top_region_above", PE,
       "        out[f] = x[f, :, 2] >= top[idx[f]] - thickness",

@@ -8,8 +8,10 @@ times t (F,) s; z is the mixer axis), so it can be rerun without the DEM:
                              the (rho, z) plane, with sample counts (plotted mirrored about
                              the axis),
   `occupancy(x, cell, lo, hi)` fraction of samples per cubic cell,
-  `dominant_frequency(t, s)` the frequency (Hz) of the highest peak of the spectrum of a signal
-                             (mean removed, Hann window, peak refined by a parabola),
+  `dominant_frequency(t, s, f_min)` the frequency (Hz) of the highest peak of the spectrum of
+                             a signal above f_min (mean removed, Hann window, peak refined by
+                             a parabola); `tracer_z` the tracers' dominant z frequencies, of
+                             the whole spectrum and of periods under FAST_PERIODS blade periods,
   `top_region(x, thickness)` samples within `thickness` of the local bed surface (the highest
                              grain within the same 7 mm rho cell of the frame).
   `analyse_blocks(traj, omega, tracers, top)` all of the above (and `summary`) accumulated over
@@ -74,8 +76,9 @@ def occupancy(x, cell: float, lo, hi) -> dict:
     return dict(edges=edges, fraction=h / max(len(x), 1))
 
 
-def dominant_frequency(t, s) -> float:
-    """Frequency (Hz) of the highest spectral peak of s(t) (uniform t), mean removed."""
+def dominant_frequency(t, s, f_min: float = 0.0) -> float:
+    """Frequency (Hz) of the highest spectral peak of s(t) (uniform t), mean removed; with
+    f_min > 0 only peaks above f_min count (nan if the spectrum has none there)."""
     t = np.asarray(t, float)
     s = np.asarray(s, float)
     if len(t) < 8:
@@ -84,7 +87,10 @@ def dominant_frequency(t, s) -> float:
     y = (s - s.mean()) * np.hanning(len(s))
     P = np.abs(np.fft.rfft(y)) ** 2
     f = np.fft.rfftfreq(len(s), dt)
-    k = int(np.argmax(P[1:])) + 1
+    above = np.nonzero(f[1:] > f_min)[0] + 1
+    if not len(above):
+        return float("nan")
+    k = int(above[np.argmax(P[above])])
     if 1 <= k < len(P) - 1:
         a, b, c = np.log(P[k - 1] + 1e-300), np.log(P[k] + 1e-300), np.log(P[k + 1] + 1e-300)
         den = a - 2 * b + c
@@ -109,22 +115,40 @@ def top_region(x, thickness: float, cell: float = CELL_M) -> np.ndarray:
     return out
 
 
+#: the tracers' z oscillation is also looked for among periods shorter than this many blade
+#: periods: over a long run the slow circulation of a grain through the bed (minutes) carries
+#: the highest peak of the spectrum, and the blade-period oscillation rides on it
+FAST_PERIODS = 4.0
+
+
+def tracer_z(t, z_traces, omega: float) -> dict:
+    """The tracers' dominant z frequencies (Hz) and median period (s), of the whole spectrum and
+    of periods shorter than FAST_PERIODS blade periods, with the blade's frequency and period."""
+    f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
+    out = dict(blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None))
+    f_fast = f_blade / FAST_PERIODS if f_blade > 0 else 0.0
+    for key, f_min in (("", 0.0), ("_fast", f_fast)):
+        freqs = [dominant_frequency(t, z, f_min) for z in z_traces]
+        fin = [q for q in freqs if np.isfinite(q)]
+        f_med = float(np.median(fin)) if fin else float("nan")
+        out.update({f"tracer_z{key}_frequency_Hz": [float(q) for q in freqs],
+                    f"tracer_z{key}_frequency_median_Hz": f_med,
+                    f"tracer_z{key}_period_s": (1.0 / f_med if f_med > 0 else None)})
+    return out
+
+
 def summary(t, x, v, omega: float, tracers, top_thickness: float, top=None) -> dict:
     """Numbers of the PEPT analysis: mean speeds (mm/s) of the whole bed and of the top region,
     the tracers' dominant z frequency (Hz) and period (s) next to the blade's. `top`: the
     `top_region(x, top_thickness)` mask when the caller has it already."""
     s = speeds_mm_s(v)
     top = top_region(x, top_thickness) if top is None else top
-    freqs = [dominant_frequency(t, np.asarray(x)[:, k, 2]) for k in tracers]
-    fin = [q for q in freqs if np.isfinite(q)]
-    f_med = float(np.median(fin)) if fin else float("nan")
-    f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
-    return dict(mean_speed_mm_s=float(s.mean()), mean_speed_top_mm_s=float(s[top].mean()) if top.any() else None,
-                mean_speed_interior_mm_s=float(s[~top].mean()) if (~top).any() else None,
-                top_region_thickness_m=top_thickness, tracer_z_frequency_Hz=[float(q) for q in freqs],
-                tracer_z_frequency_median_Hz=f_med, tracer_z_period_s=(1.0 / f_med if f_med > 0 else None),
-                blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None),
-                samples=int(s.size), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+    out = dict(mean_speed_mm_s=float(s.mean()), mean_speed_top_mm_s=float(s[top].mean()) if top.any() else None,
+               mean_speed_interior_mm_s=float(s[~top].mean()) if (~top).any() else None,
+               top_region_thickness_m=top_thickness)
+    out.update(tracer_z(t, [np.asarray(x)[:, k, 2] for k in tracers], omega))
+    out.update(samples=int(s.size), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+    return out
 
 
 def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes: int | None = None) -> dict:
@@ -172,18 +196,13 @@ def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes:
         tr.append(x[:, tracers, :])
     t = np.concatenate(ts)
     tracer_x = np.concatenate(tr) if tr else np.zeros((0, len(tracers), 3))
-    freqs = [dominant_frequency(t, tracer_x[:, k, 2]) for k in range(len(tracers))]
-    fin = [q for q in freqs if np.isfinite(q)]
-    f_med = float(np.median(fin)) if fin else float("nan")
-    f_blade = abs(omega) / (2 * np.pi) if omega else float("nan")
     n_in = n_all - n_top
     summ = dict(mean_speed_mm_s=s_sum / n_all if n_all else float("nan"),
                 mean_speed_top_mm_s=s_top / n_top if n_top else None,
                 mean_speed_interior_mm_s=s_in / n_in if n_in else None,
-                top_region_thickness_m=top_thickness, tracer_z_frequency_Hz=[float(q) for q in freqs],
-                tracer_z_frequency_median_Hz=f_med, tracer_z_period_s=(1.0 / f_med if f_med > 0 else None),
-                blade_frequency_Hz=f_blade, blade_period_s=(1.0 / f_blade if f_blade > 0 else None),
-                samples=int(n_all), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
+                top_region_thickness_m=top_thickness)
+    summ.update(tracer_z(t, [tracer_x[:, k, 2] for k in range(len(tracers))], omega))
+    summ.update(samples=int(n_all), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         radial = dict(rho_edges=re, z_edges=ze, v_rho=np.where(rc > 0, rsr / rc, np.nan),
                       v_z=np.where(rc > 0, rsz / rc, np.nan), count=rc)

@@ -104,7 +104,8 @@ def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thi
     axs[0].legend(fontsize=7)
     axs[-1].set_xlabel("time (s)")
     axs[0].set_title(f"tracer traces (cf. Fig. 4.5); blade period {res['blade_period_s'] or float('nan'):.3g} s, "
-                     f"tracer z period {res['tracer_z_period_s'] or float('nan'):.3g} s", fontsize=9)
+                     f"tracer z period {res['tracer_z_period_s'] or float('nan'):.3g} s "
+                     f"({res.get('tracer_z_fast_period_s') or float('nan'):.3g} s below 4 blade periods)", fontsize=9)
     fig.tight_layout()
     fig.savefig(pdir / "pept_tracer_traces.png", dpi=110)
     plt.close(fig)
