@@ -12,8 +12,8 @@ Contract:
       parameters (shapes are checked; a mismatch is an SSFInputError naming the field). The
       restored run continues exactly as the saved one would have (same fields, same neighbour
       list, same step count: bit for bit on the deterministic kernels). A checkpoint of the
-      other kernel (serial / parallel: another thread count) restores without what only that
-      kernel builds (the parts each object names in `KERNEL_SPECIFIC`) and rebuilds the
+      other kernel, or of the partitioned kernel with another partition count (another thread
+      count picks either), restores without what only that kernel builds (the parts each object names in `KERNEL_SPECIFIC`) and rebuilds the
       neighbour list: the run then follows to round-off.
   `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
       rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
@@ -145,11 +145,14 @@ def _kernel_parts(sim, fields: dict, host: dict, walked) -> tuple[dict, dict, bo
                 for kind, path, _o, _n, obj in walked if kind == "object"
                 for name in getattr(obj, "KERNEL_SPECIFIC", ())}
     have = {path for _k, path, *_rest in walked}
-    other = host.get("kernel", ("plain", sim.kernel))[1] != sim.kernel
+    other = (host.get("kernel", ("plain", sim.kernel))[1] != sim.kernel
+             or host.get("parts", ("plain", getattr(sim, "parts", 0)))[1] != getattr(sim, "parts", 0))
     extra = [k for k in fields if k in specific and k not in have]
     if not other and not extra:
         return fields, host, False
-    fields = {k: v for k, v in fields.items() if k not in extra}
+    # another kernel's (or partition count's) buffers are rebuilt or refilled by the next steps
+    drop = specific if other else set(extra)
+    fields = {k: v for k, v in fields.items() if k not in drop}
     if other:
         host = {k: v for k, v in host.items() if k not in specific}
     return fields, host, True

@@ -58,8 +58,9 @@ KERNELS = ("serial", "parallel", "partitioned")
 #: on a multi-core CPU the partitioned kernel is the default from this many grains when every
 #: force term works grain by grain (else the parallel kernel from PARALLEL_ABOVE). Measured on
 #: the 2-core machine (benchmarks/dem_throughput.py --kernels serial partitioned --threads 2,
-#: steps/s): box 300 6.0e4 / 2.5e4, box 1000 1.8e4 / 3.1e4, drum2d N = 1137 1.7e4 / 3.9e4,
-#: box 10k 2197 / 3739, box 36k ~550 / 1006, mixer case 1 960 / 1387, thesis drum3d 311 / 639
+#: steps/s serial / partitioned): box 300 6.0e4 / 2.5e4, box 1000 1.8e4 / 3.1e4, drum2d
+#: N = 1137 2.23e4 / 2.77e4, box 10k 2251 / 3682, box 36k 595 / 1016, mixer case 1 996 / 1695,
+#: thesis drum3d 374 / 682
 PARTITIONED_ABOVE = 1000
 #: on a multi-core CPU the parallel kernel is the default from this many grains. Measured on the
 #: 2-core reference machine (benchmarks/dem_throughput.py --threads 2, serial / parallel
@@ -83,10 +84,13 @@ REORDER_GAIN = 1.5
 KERNEL_VARIANTS = tuple(dict(kernel=k) for k in KERNELS)
 #: neighbour-list capacities per grain (half list j > i, so up to a full neighbourhood)
 CAP_PAIRS = {2: 12, 3: 24}
+CAP_GEOMETRY = {2: 10, 3: 20}
 #: a partitioned-kernel barrier gives up after this many polls (tens of seconds; a step's
 #: imbalance is milliseconds): Taichi ran the partitions one after another, not side by side
 BARRIER_SPINS = 2 ** 30
-CAP_GEOMETRY = {2: 10, 3: 20}
+#: most partitions of the partitioned kernel (one per thread up to this): each partition but
+#: the last keeps a ghost buffer of N forces and torques (48 B per grain in float64 3D)
+MAX_PARTS = 8
 
 
 class _EveryChunk:
@@ -155,9 +159,9 @@ class Simulation:
                                 + "; allowed: kernel 'serial' or 'parallel'")
         self.kernel = kernel
         self.serial = kernel == "serial"
-        # partitions of the partitioned kernel: one per thread of Taichi's pool (each runs as
-        # its own task and they meet at barriers, so there must not be more than threads)
-        self.parts = int(threads) if kernel == "partitioned" else 0
+        # partitions of the partitioned kernel: one per thread of Taichi's pool up to MAX_PARTS
+        # (each runs as its own task and they meet at barriers, so never more than threads)
+        self.parts = min(int(threads), MAX_PARTS) if kernel == "partitioned" else 0
         self.check_every = int(check_every)
         self.overlap_limit = float(overlap_limit)
         self.real = real = runtime.real()
@@ -206,13 +210,14 @@ class Simulation:
         self.loop_terms = [t for t in self.terms if not t.per_grain]
         # motion poses at t and t + dt (at most 2 components: cos/sin of a rotation)
         self.poses = ti.Vector.field(2, ti.f64, (max(len(model.motions), 1), 2))
-        # diagnostics
-        # partitioned kernel: barrier counter, steps done by a launch, stalled barrier flag
+        # partitioned kernel: barrier counter, steps done by a launch, stalled barrier flag,
+        # polls before a barrier gives up
         self._bar = ti.field(ti.i32, ())
         self._done = ti.field(ti.i32, ())
         self._stall = ti.field(ti.i32, ())
         self._spin_limit = ti.field(ti.i32, ())
         self._spin_limit[None] = BARRIER_SPINS
+        # diagnostics
         self.nan_idx = ti.field(ti.i32, ())
         self.ke = ti.field(ti.f64, ())
         self.vmax2 = ti.field(ti.f64, ())
@@ -408,11 +413,11 @@ class Simulation:
     @ti.kernel
     def _steps_partitioned(self, t0: ti.f64, dt: ti.f64, n_steps: ti.i32):
         """Up to n_steps steps in one launch, one task per partition (a contiguous range of
-        grains, balanced by force work at each list build, VerletList.cost): forces of its own grains (each pair
-        once; a reaction on a grain of a later partition goes to that partition's ghost
-        buffer), a barrier, its grains' ghost reactions gathered and the kick-drift, its share
-        of the geometry moved on, a barrier. Stops early when the list must be rebuilt; the
-        steps done are left in `_done`. Geometry must be at t0 on entry."""
+        grains, balanced by force work at each list build, VerletList.cost): forces of its own
+        grains (each pair once; a reaction on a grain of a later partition goes into this
+        partition's ghost buffer), a barrier, its grains' ghost reactions gathered and the
+        kick-drift, its share of the geometry moved on, a barrier. Stops early when the list
+        must be rebuilt; the steps done are left in `_done`. Geometry must be at t0 on entry."""
         self._bar[None] = 0
         self._stall[None] = 0
         for q in range(self.parts * PART_STRIDE):

@@ -62,7 +62,8 @@ def _cross_partition_pairs(sim) -> int:
     through the ghost buffers); asserts that the partitioned kernel has one partition per
     thread of Taichi's pool."""
     from ssf_taichi import runtime
-    assert sim.parts == runtime.current()["threads"]
+    from ssf_taichi.engine import MAX_PARTS
+    assert sim.parts == min(runtime.current()["threads"], MAX_PARTS)
     home = sim.nl.home.to_numpy()[:sim.n]
     i, j = sim._grain_pairs()
     return int(np.count_nonzero(home[i] != home[j]))
@@ -305,7 +306,8 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
 @pytest.mark.parametrize("saved,resumed,flags", [("parallel", "serial", "parallel"), ("serial", "parallel", "serial"),
                                                  ("parallel", "serial", "serial"),
                                                  ("partitioned", "parallel", "partitioned"),
-                                                 ("serial", "partitioned", "serial")])
+                                                 ("serial", "partitioned", "serial"),
+                                                 ("partitioned", "partitioned", "partitioned")])
 def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     """A run checkpointed with one kernel (one thread count) resumes with the other: what only
     the saved kernel builds is skipped, the list is rebuilt, and the run follows to round-off.
@@ -318,6 +320,14 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     first = Simulation(model, kernel=saved)
     first.advance(150)
     fields, host = first.export_state()
+    if saved == resumed == "partitioned":   # as if saved with 4 threads: 4 partitions
+        host = dict(host, parts=("plain", 4))
+        host.update({k: ("plain", 4) for k in host if k.endswith(".parts") or k.endswith(".ghost")})
+        fields = dict(fields)
+        for k in [k for k in fields if k.endswith(".gf") or k.endswith(".gt")]:
+            fields[k] = np.concatenate([fields[k]] * 3)
+        fields = {k: (np.zeros(5, np.int32) if k.endswith("nl.bounds") else np.zeros(4, np.int32) if k.endswith(".gmax") else v)
+                  for k, v in fields.items()}
     if flags != saved:
         host = dict(host, kernel=("plain", flags), serial=("plain", flags == "serial"))
         host.update({k: ("plain", flags != "serial") for k in host if k == "nl.reverse" or k.endswith(".gather")})
