@@ -174,16 +174,31 @@ def _early_rotation_check(scene, params, rotations):
                         "needs a turning drum (rpm = 0)")
 
 
-def busy_cores_warning(kernel: str, threads: int, load: float | None, cores: int) -> str | None:
+def running_elsewhere(samples: int = 5, wait_s: float = 0.01) -> int | None:
+    """Threads running or ready to run on this machine besides the caller (Linux /proc/loadavg,
+    the fewest over a few samples, so a passing spike does not count; None where unknown)."""
+    seen = []
+    for k in range(samples):
+        try:
+            with open("/proc/loadavg") as fh:
+                seen.append(int(fh.read().split()[3].split("/")[0]) - 1)
+        except (OSError, ValueError, IndexError):
+            return None
+        if k + 1 < samples:
+            time.sleep(wait_s)
+    return max(min(seen), 0)
+
+
+def busy_cores_warning(kernel: str, threads: int, others: int | None, cores: int) -> str | None:
     """A warning when a partitioned run starts on cores that other processes keep busy: its
     threads meet at barriers every step, and one whose partner has been descheduled spins on its
-    core (docs/model.md 1.7). `load`: the 1-minute load average, which counts this run itself."""
-    if kernel != "partitioned" or threads < 2 or load is None or load - 1.0 + threads <= cores + 0.5:
+    core (docs/model.md 1.7). `others`: threads running elsewhere (running_elsewhere)."""
+    if kernel != "partitioned" or threads < 2 or others is None or others + threads <= cores:
         return None
-    return (f"the CPU is busy (load average {load:.1f} on {cores} cores) and this run uses {threads} "
-            "threads: the partitioned kernel's threads wait for each other on shared cores, which "
-            "can make it slower than one thread; give each run one thread (--threads 1) when "
-            "several share the cores")
+    return (f"the CPU is busy ({others} other threads running on {cores} cores) and this run uses "
+            f"{threads} threads: the partitioned kernel's threads wait for each other on shared "
+            "cores, which can make it slower than one thread; give each run one thread "
+            "(--threads 1) when several share the cores")
 
 
 def _entropy_warning(setup) -> str | None:
@@ -327,11 +342,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
         from .engine import Simulation
         sim = (setup.simulation or Simulation)(model, dt=dt, unsafe=unsafe, **setup.sim_kwargs)
-        try:
-            load = os.getloadavg()[0]
-        except (AttributeError, OSError):
-            load = None
-        w = busy_cores_warning(sim.kernel, runtime.current()["threads"] or 1, load, os.cpu_count() or 1)
+        w = busy_cores_warning(sim.kernel, runtime.current()["threads"] or 1,
+                               running_elsewhere() if sim.kernel == "partitioned" else None,
+                               os.cpu_count() or 1)
         if w:
             warnings_.append(w)
         setup_s = time.perf_counter() - t_setup

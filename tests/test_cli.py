@@ -203,14 +203,16 @@ def test_verify_case_selection_and_exit_status(capsys, isolated, monkeypatch):
 
 
 def test_busy_cores_warning_only_for_a_partitioned_run_on_shared_cores():
-    """The warning counts the run itself in the load average: an idle 2-core machine (load 1)
-    with a 2-thread partitioned run stays quiet; two other runs on it (load 3) are warned
-    about, with the remedy; one-thread and serial runs are never warned."""
-    from ssf_taichi.run import busy_cores_warning
-    assert busy_cores_warning("partitioned", 2, 1.0, 2) is None
-    w = busy_cores_warning("partitioned", 2, 3.0, 2)
-    assert w and "load average 3.0 on 2 cores" in w and "--threads 1" in w
-    assert busy_cores_warning("partitioned", 1, 3.0, 2) is None
-    assert busy_cores_warning("serial", 2, 9.0, 2) is None
+    """A 2-thread partitioned run on an idle 2-core machine stays quiet; with two other threads
+    running it is warned about, with the remedy; one-thread and serial runs never are. The
+    count of threads running elsewhere leaves the caller out."""
+    from ssf_taichi.run import busy_cores_warning, running_elsewhere
+    assert busy_cores_warning("partitioned", 2, 0, 2) is None
+    w = busy_cores_warning("partitioned", 2, 2, 2)
+    assert w and "2 other threads running on 2 cores" in w and "--threads 1" in w
+    assert busy_cores_warning("partitioned", 1, 3, 2) is None
+    assert busy_cores_warning("serial", 2, 9, 2) is None
     assert busy_cores_warning("partitioned", 2, None, 2) is None
-    assert busy_cores_warning("partitioned", 4, 3.0, 8) is None
+    assert busy_cores_warning("partitioned", 4, 3, 8) is None
+    n = running_elsewhere(samples=2, wait_s=0.0)
+    assert n is None or n >= 0
