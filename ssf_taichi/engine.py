@@ -60,8 +60,12 @@ KERNELS = ("serial", "parallel", "partitioned")
 #: the 2-core machine (benchmarks/dem_throughput.py --kernels serial partitioned --threads 2,
 #: steps/s serial / partitioned): box 300 6.0e4 / 2.5e4, box 1000 1.8e4 / 3.1e4, drum2d
 #: N = 1137 2.23e4 / 2.77e4, box 10k 2251 / 3682, box 36k 595 / 1016, mixer case 1 996 / 1695,
-#: thesis drum3d 374 / 682
-PARTITIONED_ABOVE = 1000
+#: thesis drum3d 374 / 682. In a real run (advance in chunks of the metrics and frame cadence,
+#: guards every 200 steps) each launch and check costs the partitioned kernel more: drum2d
+#: (rpm 5, from its settled bed) ran 1.04e4 against 1.38e4 serial in chunks of 178 steps and
+#: its README job took 250 s of DEM against 62 s, while the mixer case 1 ran 1012 against 722;
+#: so below 10 000 grains the serial kernel stays
+PARTITIONED_ABOVE = 10000
 #: on a multi-core CPU the parallel kernel is the default from this many grains. Measured on the
 #: 2-core reference machine (benchmarks/dem_throughput.py --threads 2, serial / parallel
 #: steps/s): drum2d N = 1137 2.2e4 / 4.5e3, box 10k 2219 / 1658, box 36k 576 / 704, box 100k
