@@ -13,8 +13,9 @@ Contract:
       restored run continues exactly as the saved one would have (same fields, same neighbour
       list, same step count: bit for bit on the deterministic kernels). A checkpoint of the
       other kernel, or of the partitioned kernel with another partition count (another thread
-      count picks either), restores without what only that kernel builds (the parts each object names in `KERNEL_SPECIFIC`) and rebuilds the
-      neighbour list: the run then follows to round-off.
+      count picks either), restores without what only that kernel builds (the parts each
+      object names in `KERNEL_SPECIFIC`) and rebuilds the neighbour list: the run then follows
+      to round-off.
   `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
       rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
       .npz via a temp file, fsync and os.replace: the file on disk is always a complete
@@ -145,8 +146,10 @@ def _kernel_parts(sim, fields: dict, host: dict, walked) -> tuple[dict, dict, bo
                 for kind, path, _o, _n, obj in walked if kind == "object"
                 for name in getattr(obj, "KERNEL_SPECIFIC", ())}
     have = {path for _k, path, *_rest in walked}
-    other = (host.get("kernel", ("plain", sim.kernel))[1] != sim.kernel
-             or host.get("parts", ("plain", getattr(sim, "parts", 0)))[1] != getattr(sim, "parts", 0))
+    # another kernel, or another layout of it (the partitioned kernel's partition count): any
+    # of the Simulation's own kernel-specific values differs from the checkpoint's
+    other = any(host[name][1] != getattr(sim, name) for name in getattr(sim, "KERNEL_SPECIFIC", ())
+                if name in host and host[name][0] == "plain")
     extra = [k for k in fields if k in specific and k not in have]
     if not other and not extra:
         return fields, host, False

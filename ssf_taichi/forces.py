@@ -267,6 +267,11 @@ class PairContacts(_ContactTerm):
         tqi = ti.Vector.zero(s.real, s.spin_n)
         ri = s.radius[i]
         ov = 0.0
+        h = 0    # partitioned kernel: i's partition and the first grain beyond it
+        hi = 0
+        if ti.static(self.ghost > 1):
+            h = nl.home[i]
+            hi = nl.bounds[h + 1]
         for k in range(nl.n_nbr[i]):
             j = nl.nbr[i * nl.cap + k]
             hit, fc, tn, ovk, _v, _h = self.pair(i, j, dt)
@@ -282,8 +287,7 @@ class PairContacts(_ContactTerm):
                 if ti.static(self.ghost > 1):
                     # plain load-and-store (`-=` is an atomic in a parallel loop): only the
                     # partition of i writes these entries
-                    h = nl.home[i]
-                    if j < nl.bounds[h + 1]:
+                    if j < hi:
                         s.f[j] = s.f[j] - fc
                         if ti.static(s.rotation):
                             s.tq[j] = s.tq[j] - s.radius[j] * tn

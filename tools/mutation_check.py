@@ -436,8 +436,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "partitioned kernel: ghost forces are added but never cleared, so every step adds all "
       "earlier ghost reactions again"),
     M("forces.ghost_wrong_partition", F,
-      "if j < nl.bounds[h + 1]:",
-      "if j < nl.bounds[h]:",
+      "hi = nl.bounds[h + 1]",
+      "hi = nl.bounds[h]",
       "partitioned kernel: every reaction goes to the ghost buffer, and those on grains of "
       "i's own partition are never gathered"),
     M("mixer.blade_takes_grain_radius", MX,
