@@ -11,8 +11,10 @@ the output contract (see io/output.py) as it goes. Refusals are SSFInputError (o
 the input, the value and what is allowed).
 Stops: on a SimulationError the outputs written so far are flushed, summary.json records status
 'failed' and the error, and the error is re-raised; SIGINT and SIGTERM (errors.RunInterrupted)
-likewise give status 'interrupted', with plots and movie made from what exists; any other
-exception is recorded as 'failed' and re-raised.
+likewise give status 'interrupted', with plots and movie made from what exists, and a signal
+during the time loop first lets the current chunk of steps (one metrics interval) end and writes
+a checkpoint there (a second signal stops at once); any other exception is recorded as 'failed'
+and re-raised.
 Checkpoints: every `checkpoint_every_s` seconds of wall time (default DEFAULT_CHECKPOINT_S, or
 the resumed run's; 0 = never) and at the end, the
 complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues the run in
@@ -64,19 +66,33 @@ def _versions() -> dict:
 
 class _StopSignals:
     """SIGINT/SIGTERM -> RunInterrupted while armed (main thread only); while disarmed (the
-    clean-up after a run) a signal is only recorded, so that the outputs are completed."""
+    clean-up after a run) a signal is only recorded, so that the outputs are completed. While
+    `deferred` (the time loop) the first signal is only recorded (`pending`) and the loop raises
+    at the end of its chunk, where the state is whole and a checkpoint can be written; a second
+    signal while pending raises at once (no checkpoint)."""
 
     def __init__(self):
         self.armed = True
+        self.deferred = False
+        self.pending = False
         self.received = None
         self._old = {}
 
     def _handle(self, signum, frame):
         if self.received is None:
             self.received = signum
+        if self.armed and self.deferred and not self.pending:
+            self.pending = True
+            return
         if self.armed:
             self.armed = False
             raise RunInterrupted(signum)
+
+    def raise_pending(self):
+        """Raise the recorded signal (called between steps, where the state is whole)."""
+        if self.pending and self.armed:
+            self.armed = False
+            raise RunInterrupted(self.received)
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -457,6 +473,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
     error = None
     compile_s = None
+    stopped_whole = [False]   # stopped by a signal between chunks: the state can be checkpointed
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
     restoring = False   # while the checkpoint goes in: a failure then leaves the folder as it was
     try:
@@ -489,6 +506,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                              timed(sample_frame), name="frames")
         done = sim.step_count
         last_ck = time.monotonic()
+        stop.deferred = True     # a stop signal now ends the run at the end of a chunk
         while done < n_steps:
             nxt = min(n_steps, done + metric_every)
             t0, w0 = time.perf_counter(), writer_s[0]
@@ -496,6 +514,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             t_wall += time.perf_counter() - t0 - (writer_s[0] - w0)
             done = nxt
             bar.update(done)
+            if done < n_steps and stop.pending:
+                stopped_whole[0] = True
+                stop.raise_pending()
             if done == n_steps and done % metric_every != 0:
                 sample_metrics()
             if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):
@@ -513,6 +534,13 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     finally:
         stop.armed = False      # a second signal must not cut the clean-up short
         bar.close()
+        if stopped_whole[0] and ck_every:   # a stop signal between chunks: go on later from there
+            try:
+                write_checkpoint("interrupted")
+                log(f"checkpoint written at step {sim.step_count} (t = {sim.t:.6g} s): "
+                    f"continue with --resume {out}")
+            except Exception as exc:
+                summary["checkpoint_error"] = repr(exc)
         if restoring and error is not None:   # nothing was run: keep the run resumable as it is
             if viewer is not None:
                 viewer.close()

@@ -399,8 +399,10 @@ def test_sigkill_sigterm_resume_equals_uninterrupted_run(tmp_path, ssf_cache, mo
 
 def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch):
     """A scene with a physics module (hyphal bonds: per-bond fields, a count, seeded strengths)
-    stopped by KeyboardInterrupt from inside the run (status interrupted) and resumed through
-    the Python API gives the metrics and bonds of the uninterrupted run, bit for bit."""
+    stopped by SIGTERM from inside the run (status interrupted; the run ends its chunk of steps
+    and writes a checkpoint there, the only one: periodic checkpoints are off) and resumed
+    through the Python API gives the metrics and bonds of the uninterrupted run, bit for bit."""
+    from ssf_taichi.errors import RunInterrupted
     from ssf_taichi import checkpoint
     from ssf_taichi.run import run_scene
     from scenes import bonds2d
@@ -413,12 +415,15 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
     def stop(row):
         rows["n"] += 1
         if rows["n"] == 30:
-            raise KeyboardInterrupt
+            os.kill(os.getpid(), signal.SIGTERM)
         return False
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
-        run_scene("bonds2d", over, duration_s=dur, out_dir=out, checkpoint_every_s=1e-9, stop_when=stop, **kw)
-    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+    with pytest.raises(RunInterrupted):
+        run_scene("bonds2d", over, duration_s=dur, out_dir=out, checkpoint_every_s=1e9, stop_when=stop, **kw)
+    s = json.loads((out / "summary.json").read_text())
+    meta = checkpoint.load(out / "checkpoint.npz")["meta"]
+    assert s["status"] == "interrupted" and "SIGTERM" in s["error"] and rows["n"] == 30
+    assert meta["status"] == "interrupted" and meta["step"] == s["steps"] == s["checkpoint"]["step"] > 0
     with pytest.raises(SSFInputError, match="holds a previous run"):
         run_scene("bonds2d", over, duration_s=dur, out_dir=out, **kw)
     with pytest.raises(SSFInputError, match=r"--set strength = '30' differs from the checkpoint"):
