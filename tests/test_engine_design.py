@@ -10,6 +10,7 @@ Each test asserts a property that a wrong implementation would break:
 - the Model is frozen and its arrays read-only.
 """
 import dataclasses
+import functools
 
 import numpy as np
 import pytest
@@ -303,6 +304,20 @@ def test_per_contact_viscous_coefficient_at_tiny_rates():
         assert f[k, 0] == pytest.approx(-g_eff * 1e-3, rel=1e-10, abs=0.0)
 
 
+@functools.lru_cache(maxsize=None)
+def _saved_run(kernel):
+    """(model, fields and host values of the state at step 150, state at step 300) of one run
+    of the paddle bed with `kernel` (one compilation per kernel for the cases below)."""
+    from ssf_taichi.engine import Simulation
+    model = _paddle_bed()
+    sim = Simulation(model, kernel=kernel)
+    sim.advance(150)
+    fields, host = sim.export_state()
+    fields = {k: np.array(v, copy=True) for k, v in fields.items()}
+    sim.advance(150)
+    return model, fields, dict(host), sim.state()
+
+
 @pytest.mark.parametrize("saved,resumed,flags", [("parallel", "serial", "parallel"), ("serial", "parallel", "serial"),
                                                  ("parallel", "serial", "serial"),
                                                  ("partitioned", "parallel", "partitioned"),
@@ -314,12 +329,7 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     flags: the kernel the checkpoint names (older runs restored a serial checkpoint's flags onto
     a parallel simulation, so their checkpoints name the serial kernel beside parallel buffers)."""
     from ssf_taichi.engine import Simulation
-    model = _paddle_bed()
-    full = Simulation(model, kernel=saved)
-    full.advance(300)
-    first = Simulation(model, kernel=saved)
-    first.advance(150)
-    fields, host = first.export_state()
+    model, fields, host, a = _saved_run(saved)
     if saved == resumed == "partitioned":   # as if saved with 4 threads: 4 partitions
         host = dict(host, parts=("plain", 4))
         host.update({k: ("plain", 4) for k in host if k.endswith(".parts") or k.endswith(".ghost")})
@@ -336,7 +346,7 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     assert other.kernel == resumed and other.serial == (resumed == "serial")
     assert other.step_count == 150
     other.advance(150)
-    a, b = full.state(), other.state()
+    b = other.state()
     assert np.abs(a["x"] - model.x).max() > 0.1 * D
     assert np.abs(a["v"] - b["v"]).max() < 1e-8 * np.abs(a["v"]).max()
     assert np.abs(a["x"] - b["x"]).max() < 1e-11

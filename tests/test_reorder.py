@@ -136,19 +136,19 @@ def test_checkpoint_after_reorderings_resumes_bit_for_bit():
     from ssf_taichi.engine import Simulation
     model = _stirred_bed()
     pieces = (60, 70, 170)   # the same step chunks in both runs (checks fall at chunk starts)
-    full = Simulation(model, reorder_every=40)
-    for k in pieces:
-        full.advance(k)
     first = Simulation(model, reorder_every=40)
     first.advance(pieces[0])
     first.advance(pieces[1])
     assert first.order is not None                     # reordered before the checkpoint
     fields, host = first.export_state()
+    fields = {k: np.array(v, copy=True) for k, v in fields.items()}
+    order = np.array(first.order, copy=True)
+    first.advance(pieces[2])                           # the uninterrupted run goes on
     resumed = Simulation(model, reorder_every=40)
     resumed.import_state(fields, host)
-    np.testing.assert_array_equal(resumed.order, first.order)
+    np.testing.assert_array_equal(resumed.order, order)
     resumed.advance(pieces[2])
-    a, b = full.state(), resumed.state()
+    a, b = first.state(), resumed.state()
     for k in ("x", "v", "w"):
         np.testing.assert_array_equal(a[k], b[k])
 
