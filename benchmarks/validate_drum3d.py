@@ -79,7 +79,8 @@ def report(a, out: Path):
         n = rs.get("rotations_to_axial_mixed")
         th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
         row = dict(case=name, status=s.get("status"), rotations=rot, D=D, N=n, radial_entropy=rs.get("final_entropy"),
-                   mixing_rotations=rs.get("mixing_time_rotations"), run_h=(s.get("total_time_s") or 0) / 3600)
+                   mixing_rotations=rs.get("mixing_time_rotations"),
+                   run_h=(s.get("total_time_s") or s.get("checkpoint", {}).get("wall_time_s") or 0) / 3600)
         rows.append(row)
         def f(v, spec):
             return "-" if v is None else format(v, spec)

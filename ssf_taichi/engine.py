@@ -625,18 +625,23 @@ class Simulation:
         i = int(i)
         return int(self.order[i]) if (self.order is not None and 0 <= i < self.n) else i
 
-    def advance(self, n_steps: int, check: bool = True):
-        """Integrate n_steps steps, running module updates and guards on their triggers."""
+    def advance(self, n_steps: int, check: bool = True, stop=None) -> int:
+        """Integrate n_steps steps, running module updates and guards on their triggers, then
+        the guards. `stop()` (optional), asked between step chunks (at most check_every steps
+        apart), ends the advance early, without the final guards (their list rebuild would make
+        the state differ from a run that went on). Returns the steps done."""
         if check:
-            self.schedule.advance(self, n_steps, self._steps)
-            self.check()
+            done = self.schedule.advance(self, n_steps, self._steps, stop)
+            if done == n_steps:
+                self.check()
         else:
             saved = self.schedule.entries
             self.schedule.entries = [e for e in saved if e[0] is not self._guard_trigger]
             try:
-                self.schedule.advance(self, n_steps, self._steps)
+                done = self.schedule.advance(self, n_steps, self._steps, stop)
             finally:
                 self.schedule.entries = saved
+        return done
 
     def run(self, duration_s: float, check: bool = True):
         self.advance(int(round(duration_s / self.dt)), check=check)

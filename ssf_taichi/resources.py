@@ -8,7 +8,8 @@ Contract:
   `estimate(model, ...)` the same for a built Model and the run's length, modules and frames
       (a module may define `estimate_nbytes(model, real_bytes)`; otherwise an allowance of
       MODULE_BYTES_PER_GRAIN is counted; stored trajectories are counted frame by frame), the
-      DEM time at REFERENCE_NS_PER_GRAIN_STEP, and `driver`: the part that dominates;
+      DEM time at REFERENCE_NS_PER_GRAIN_STEP (`dem_time`: per kernel and thread count), and
+      `driver`: the part that dominates;
   `available_memory()` -> (bytes or None, source): env SSF_MEMORY_AVAILABLE (bytes), psutil,
       /proc/meminfo MemAvailable, os.sysconf, in this order;
   `check_fits(total_bytes, what, advice)` raises SSFInputError when the total exceeds
@@ -33,6 +34,9 @@ HOST_BASE_BYTES = 350 * 2 ** 20
 MODULE_BYTES_PER_GRAIN = 128
 #: the measured cost of the serial CPU kernel (README: 38-78 ns per grain-step on 2 cores)
 REFERENCE_NS_PER_GRAIN_STEP = 50.0
+#: the partitioned kernel's gain per thread (README, 2-core machine: 1.7x on the 36k box, 1.8x
+#: on the thesis drum3d with 2 threads); the parallel kernel gains about nothing on a CPU
+PARTITIONED_GAIN_PER_THREAD = 0.9
 #: a run is refused above this share of the available memory
 FIT_FRACTION = 0.8
 SCAN_BLOCK = 1024
@@ -97,6 +101,21 @@ def _trajectory_bytes(module, model, duration_s: float) -> int:
     return frames * per * 2   # the list of frames, and the stacked copy written at the end
 
 
+def dem_time(n_grains: int, n_geometry: int, steps: int, kernel: str = "serial", threads: int = 1) -> dict:
+    """dem_time_s: rough DEM time (s) of `steps` steps with `kernel` on `threads` CPU threads
+    (geometry particles count 0.3 grain each), and dem_time_note saying what it assumes."""
+    ns = REFERENCE_NS_PER_GRAIN_STEP
+    how = "serial kernel"
+    if kernel == "partitioned" and threads > 1:
+        ns /= PARTITIONED_GAIN_PER_THREAD * threads
+        how = f"partitioned kernel, {threads} threads"
+    elif kernel != "serial":
+        how = f"{kernel} kernel, as serial"
+    return dict(dem_time_s=steps * (n_grains + 0.3 * n_geometry) * ns * 1e-9,
+                dem_time_note=f"rough: {ns:.3g} ns per grain-step ({how}, reference 2-core CPU); "
+                              "JIT, settling, rendering not included")
+
+
 def estimate(model, precision: str = "f64", kernel: str | None = None, duration_s: float = 0.0,
              dt: float | None = None, n_frames: int = 0, view_px: int = 480) -> dict:
     """Memory (bytes) and DEM time (s) of running `model` for `duration_s` at step `dt`."""
@@ -132,9 +151,7 @@ def estimate(model, precision: str = "f64", kernel: str | None = None, duration_
     out["total_bytes"] = device + out["host_bytes"] + traj_bytes + frame_bytes
     steps = int(round(duration_s / dt)) if dt else 0
     out["steps"] = steps
-    out["dem_time_s"] = steps * (model.n_grains + 0.3 * model.n_geometry) * REFERENCE_NS_PER_GRAIN_STEP * 1e-9
-    out["dem_time_note"] = (f"rough: {REFERENCE_NS_PER_GRAIN_STEP:g} ns per grain-step (serial kernel, "
-                            "2-core reference CPU); JIT, settling, rendering not included")
+    out.update(dem_time(model.n_grains, model.n_geometry, steps, kernel or "serial", 1))
     parts = {"grid": out["grid_bytes"], "trajectory": traj_bytes,
              "particles": out["state_bytes"] + out["neighbour_list_bytes"] + out["force_term_bytes"] + mod_bytes}
     out["driver"] = max(parts, key=parts.get)

@@ -12,9 +12,9 @@ the input, the value and what is allowed).
 Stops: on a SimulationError the outputs written so far are flushed, summary.json records status
 'failed' and the error, and the error is re-raised; SIGINT and SIGTERM (errors.RunInterrupted)
 likewise give status 'interrupted', with plots and movie made from what exists, and a signal
-during the time loop first lets the current chunk of steps (one metrics interval) end and writes
-a checkpoint there (a second signal stops at once); any other exception is recorded as 'failed'
-and re-raised.
+during the time loop first lets the current launch of steps end (at most the guards' interval,
+200 steps) and writes a checkpoint there (a second signal stops at once); any other exception
+is recorded as 'failed' and re-raised.
 Checkpoints: every `checkpoint_every_s` seconds of wall time (default DEFAULT_CHECKPOINT_S, or
 the resumed run's; 0 = never) and at the end, the
 complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues the run in
@@ -67,9 +67,10 @@ def _versions() -> dict:
 class _StopSignals:
     """SIGINT/SIGTERM -> RunInterrupted while armed (main thread only); while disarmed (the
     clean-up after a run) a signal is only recorded, so that the outputs are completed. While
-    `deferred` (the time loop) the first signal is only recorded (`pending`) and the loop raises
-    at the end of its chunk, where the state is whole and a checkpoint can be written; a second
-    signal while pending raises at once (no checkpoint)."""
+    `deferred` (the time loop) the first signal is only recorded (`pending`): the Simulation
+    stops after its current launch of steps and the loop raises there, where the state is whole
+    and a checkpoint can be written; a second signal while pending raises at once (no
+    checkpoint)."""
 
     def __init__(self):
         self.armed = True
@@ -363,6 +364,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                                os.cpu_count() or 1)
         if w:
             warnings_.append(w)
+        est.update(resources.dem_time(model.n_grains, model.n_geometry, est["steps"], sim.kernel,
+                                      runtime.current()["threads"] or 1))   # the kernel chosen
         setup_s = time.perf_counter() - t_setup
         n_steps = int(round(duration_s / sim.dt))
         metrics_every_s = a["metrics_every_s"] or (duration_s / 100 if duration_s > 0 else 1.0)
@@ -468,7 +471,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                               unsafe=unsafe, metrics_every_s=a["metrics_every_s"],
                               checkpoint_every_s=ck_every))
         checkpoint.save(out / checkpoint.FILE_NAME, sim, run_state, meta)
-        summary["checkpoint"] = dict(file=checkpoint.FILE_NAME, step=sim.step_count, time_s=sim.t)
+        summary["checkpoint"] = dict(file=checkpoint.FILE_NAME, step=sim.step_count, time_s=sim.t,
+                                     wall_time_s=t_wall)
         writer.summary(summary)
 
     error = None
@@ -506,13 +510,14 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                              timed(sample_frame), name="frames")
         done = sim.step_count
         last_ck = time.monotonic()
-        stop.deferred = True     # a stop signal now ends the run at the end of a chunk
+        stop.deferred = True     # a stop signal now ends the run after the current launch
         while done < n_steps:
-            nxt = min(n_steps, done + metric_every)
+            # chunks end at multiples of metric_every (also after a resume from inside a chunk)
+            nxt = min(n_steps, (done // metric_every + 1) * metric_every)
             t0, w0 = time.perf_counter(), writer_s[0]
-            sim.advance(nxt - done)
+            sim.advance(nxt - done, stop=lambda: stop.pending)
             t_wall += time.perf_counter() - t0 - (writer_s[0] - w0)
-            done = nxt
+            done = sim.step_count
             bar.update(done)
             if done < n_steps and stop.pending:
                 stopped_whole[0] = True

@@ -8,7 +8,7 @@ None: never again), and `fired(sim)` is called after it fired. Triggers:
   AtTimes(times_s)     fires once at each listed time (events: create bonds, change aeration).
 `Schedule.add(trigger, action, name)` registers `action(sim)`; `Schedule.advance(sim, n)` moves
 the integrator n steps in chunks that end exactly at the next firing step and runs every due
-action in the order added. The Simulation keeps one schedule for module updates and guard
+action in the order added (`stop`: a callable asked after each chunk that can end it early). The Simulation keeps one schedule for module updates and guard
 checks; the run driver adds its writers (metrics, frames) to it.
 """
 from __future__ import annotations
@@ -78,8 +78,10 @@ class Schedule:
     def remove(self, trigger):
         self.entries = [e for e in self.entries if e[0] is not trigger]
 
-    def advance(self, sim, n_steps: int, step_fn):
-        """Advance `n_steps` with `step_fn(k)` in chunks, firing due actions after each chunk."""
+    def advance(self, sim, n_steps: int, step_fn, stop=None) -> int:
+        """Advance `n_steps` with `step_fn(k)` in chunks, firing due actions after each chunk;
+        `stop()` (optional), asked after each chunk, ends the advance early when true. Returns
+        the steps done."""
         done = 0
         n_steps = int(n_steps)
         while done < n_steps:
@@ -91,6 +93,9 @@ class Schedule:
             step_fn(chunk)
             done += chunk
             self.fire_due(sim)
+            if stop is not None and done < n_steps and stop():
+                break
+        return done
 
     def fire_due(self, sim):
         for trig, action, _n in list(self.entries):

@@ -352,6 +352,8 @@ def test_sigkill_sigterm_resume_equals_uninterrupted_run(tmp_path, ssf_cache, mo
     assert abs(s_ref["parameters_si"]["fill_effective"] - 0.122) < 0.001   # 60 grains, not fill = 0.33
     assert any("entropy of mixing" in w and "not meaningful" in w for w in s_ref["warnings"])
     assert s_ref["resources"]["total_bytes"] > 0 and s_ref["resources"]["grid_cells"] > 0
+    # the DEM time is estimated for the kernel the run chose (60 grains: serial)
+    assert s_ref["kernel"] == "serial" and "(serial kernel," in s_ref["resources"]["dem_time_note"]
 
     env = dict(os.environ, SSF_CACHE=str(ssf_cache),
                PYTHONPATH=os.pathsep.join([str(REPO)] + [p for p in [os.environ.get("PYTHONPATH")] if p]))
@@ -408,13 +410,14 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
     from scenes import bonds2d
     monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
     over, dur = dict(bonds2d.SMOKE_TEST["set"]), bonds2d.SMOKE_TEST["duration_s"]
-    kw = dict(frames=0, movie="none", progress=False, log=lambda s: None)
+    # metrics every tenth of the run: a chunk spans several launches (guards every 200 steps)
+    kw = dict(frames=0, movie="none", progress=False, log=lambda s: None, metrics_every_s=dur / 10)
     ref = run_scene("bonds2d", over, duration_s=dur, out_dir=tmp_path / "ref", checkpoint_every_s=1e9, **kw)
     rows = {"n": 0}
 
     def stop(row):
         rows["n"] += 1
-        if rows["n"] == 30:
+        if rows["n"] == 3:
             os.kill(os.getpid(), signal.SIGTERM)
         return False
     out = tmp_path / "run"
@@ -422,8 +425,9 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
         run_scene("bonds2d", over, duration_s=dur, out_dir=out, checkpoint_every_s=1e9, stop_when=stop, **kw)
     s = json.loads((out / "summary.json").read_text())
     meta = checkpoint.load(out / "checkpoint.npz")["meta"]
-    assert s["status"] == "interrupted" and "SIGTERM" in s["error"] and rows["n"] == 30
+    assert s["status"] == "interrupted" and "SIGTERM" in s["error"] and rows["n"] == 3
     assert meta["status"] == "interrupted" and meta["step"] == s["steps"] == s["checkpoint"]["step"] > 0
+    assert meta["step"] % meta["metric_every"] != 0, meta   # stopped inside a metrics chunk
     with pytest.raises(SSFInputError, match="holds a previous run"):
         run_scene("bonds2d", over, duration_s=dur, out_dir=out, **kw)
     with pytest.raises(SSFInputError, match=r"--set strength = '30' differs from the checkpoint"):
@@ -483,3 +487,18 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
     assert not (out / "runs" / "k=1_seed0.previous").exists()     # not moved aside and rerun
     assert (run / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
     assert "resuming from" in (run / "log.txt").read_text()
+
+
+def test_dem_time_estimate_follows_kernel_and_threads():
+    """The run plan's DEM time: the partitioned kernel on 2 threads at 1 / (2 x 0.9) of the
+    serial time; the parallel kernel and one-thread runs as serial; geometry at 0.3 grain."""
+    from ssf_taichi.resources import PARTITIONED_GAIN_PER_THREAD, REFERENCE_NS_PER_GRAIN_STEP, dem_time
+    serial = dem_time(36000, 12960, 1000, "serial", 2)["dem_time_s"]
+    assert serial == pytest.approx(1000 * (36000 + 0.3 * 12960) * REFERENCE_NS_PER_GRAIN_STEP * 1e-9)
+    part = dem_time(36000, 12960, 1000, "partitioned", 2)
+    assert part["dem_time_s"] == pytest.approx(serial / (2 * PARTITIONED_GAIN_PER_THREAD))
+    assert "partitioned kernel, 2 threads" in part["dem_time_note"]
+    assert dem_time(36000, 0, 1000, "partitioned", 1)["dem_time_s"] == pytest.approx(
+        dem_time(36000, 0, 1000, "serial", 1)["dem_time_s"])
+    assert dem_time(36000, 0, 1000, "parallel", 2)["dem_time_s"] == pytest.approx(
+        dem_time(36000, 0, 1000, "serial", 2)["dem_time_s"])
