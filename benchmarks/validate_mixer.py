@@ -8,7 +8,9 @@ cubic cells of 2 d_p), mean speed of the bed and of the top region (mm/s), the t
 z period against the blade period, and the run time; then the thesis statements that the runs
 can check:
   - a tracer's z oscillates at the blade period (12 s at 5 rpm),
-  - the top-region mean speed is only about 2.2x higher at 5 rpm than at 1 rpm (interior 4.2x),
+  - the top-region mean speed is only about 2.2x higher at 5 rpm than at 1 rpm (interior 4.2x;
+    also over the same blade rotations, from the stored trajectories of cases 1 and 2, finished
+    or not: --compare),
   - the larger blade mixes faster per rotation (entropy, cases 3 vs 1, 4 vs 2),
   - wheat and peas mix alike (cases 5 vs 1, 6 vs 3),
   - without wall friction the bed turns with the blade (--friction-study: case 1 with
@@ -70,6 +72,65 @@ def bed_turning(d: Path):
     return total / count if count else None
 
 
+#: the rpm comparison skips the blade's first quarter rotation (the bed starts at rest)
+RPM_WINDOW_FROM = 0.25
+
+
+def window_speeds(d: Path, r0: float, r1: float):
+    """PEPT mean speeds (mm/s: bed, top region, interior) of run folder d between blade
+    rotations r0 and r1, from its stored trajectory; None without one."""
+    from ssf_taichi.analysis import pept
+    from ssf_taichi.trajectory import Trajectory
+    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    if f is None:
+        return None
+    tr = Trajectory.load(f)
+    try:
+        meta = tr.meta or {}
+        omega = meta["omega_rad_s"]
+        period = 2 * np.pi / abs(omega)
+        an = pept.analyse_blocks(tr, omega, meta.get("tracers", [0]), meta.get("top_thickness_m", 0.02),
+                                 t_range=(r0 * period, r1 * period))
+        return an["summary"]
+    finally:
+        tr.close()
+
+
+def stored_rotations(d: Path):
+    """Blade rotations spanned by the trajectory stored in run folder d (None without one)."""
+    from ssf_taichi.trajectory import Trajectory
+    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    if f is None:
+        return None
+    tr = Trajectory.load(f)
+    try:
+        return float(tr.times_s[-1]) * abs(tr.meta["omega_rad_s"]) / (2 * np.pi) if tr.n_frames else 0.0
+    finally:
+        tr.close()
+
+
+def rpm_ratios(out: Path) -> dict:
+    """Top-region and interior mean speeds of case 1 (5 rpm) over case 2 (1 rpm), both over
+    the same blade rotations (RPM_WINDOW_FROM to the end of the shorter stored trajectory),
+    from the run folders on disk (finished or not)."""
+    from ssf_taichi.errors import SSFInputError
+    try:
+        spans = [stored_rotations(out / c) for c in ("case1", "case2")]
+    except SSFInputError as e:   # e.g. a run still writing its trajectory.h5 holds its lock
+        print(f"rpm comparison skipped: {e}")
+        return {}
+    if None in spans or min(spans) <= RPM_WINDOW_FROM + 0.1:
+        return {}
+    r1 = min(spans)
+    fast, slow = (window_speeds(out / c, RPM_WINDOW_FROM, r1) for c in ("case1", "case2"))
+    return {"rpm_window_rotations": [RPM_WINDOW_FROM, r1],
+            "top_speed_ratio_5_over_1_rpm_same_rotations": fast["mean_speed_top_mm_s"] / slow["mean_speed_top_mm_s"],
+            "interior_speed_ratio_5_over_1_rpm_same_rotations":
+                fast["mean_speed_interior_mm_s"] / slow["mean_speed_interior_mm_s"],
+            "speeds_mm_s_same_rotations": {"case1": [fast[k] for k in ("mean_speed_mm_s", "mean_speed_top_mm_s", "mean_speed_interior_mm_s")],
+                                           "case2": [slow[k] for k in ("mean_speed_mm_s", "mean_speed_top_mm_s", "mean_speed_interior_mm_s")]}}
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
@@ -80,8 +141,15 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", default="outputs/validate_mixer")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--compare", action="store_true",
+                    help="only print the 5-vs-1 rpm speed ratios over the same rotations (no runs)")
     a = ap.parse_args(argv)
     out = Path(a.out)
+    if a.compare:
+        r = rpm_ratios(out)
+        print(json.dumps(r, indent=1) if r else "cases 1 and 2 need stored trajectories beyond "
+              f"{RPM_WINDOW_FROM} rotation in {out}")
+        return r
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(c, ()) for c in a.cases] + ([(1, ("wall_friction=false",))] if a.friction_study else [])
     t0 = time.perf_counter()
@@ -113,6 +181,7 @@ def main(argv=None):
     if g("case1", "mean_speed_top_mm_s") and g("case2", "mean_speed_top_mm_s"):
         checks["top_speed_ratio_5_over_1_rpm"] = g("case1", "mean_speed_top_mm_s") / g("case2", "mean_speed_top_mm_s")
         checks["interior_speed_ratio_5_over_1_rpm"] = g("case1", "mean_speed_interior_mm_s") / g("case2", "mean_speed_interior_mm_s")
+    checks.update(rpm_ratios(out))
     last = lambda t: (list((g(t, "entropy_by_rotation") or {}).values()) or [None])[-1]  # noqa: E731
     for big, small in (("case3", "case1"), ("case4", "case2"), ("case5", "case1"), ("case6", "case3")):
         if last(big) is not None and last(small) is not None:

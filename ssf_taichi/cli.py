@@ -66,6 +66,7 @@ exit status:
   130  interrupted""",
     "pept": """example:
   python -m ssf_taichi pept outputs/helix_case1 --tracers 0 5
+  python -m ssf_taichi pept outputs/helix_case2 --rotations 0.25 1   # one window of the run
 
 exit status:
   0    done
@@ -213,6 +214,10 @@ def build_parser() -> argparse.ArgumentParser:
     pp.add_argument("run_dir", help="a helix_mixer run folder holding trajectory.h5 / trajectory.npz (or the file itself)")
     pp.add_argument("--out", help="output folder (default: the run folder)")
     pp.add_argument("--tracers", type=int, nargs="*", help="grain indices to trace (default: the run's)")
+    pp.add_argument("--rotations", type=float, nargs=2, metavar=("FROM", "TO"),
+                    help="only the frames between these blade rotations (e.g. 0.25 1 to compare runs at "
+                         "different rpm over the same rotations); default output folder then "
+                         "RUN_DIR/pept_rotations_FROM-TO")
     pp.add_argument("--top", type=_float, help="top-region thickness in mm (default: the run's)")
     _add_sweep_parser(sub)
     _finish_parsers(ap, sub)
@@ -272,12 +277,18 @@ def _main(argv) -> int:
             f = src if src.is_file() else next((src / n for n in ("trajectory.h5", "trajectory.npz")
                                                 if (src / n).is_file()), src / "trajectory.h5")
             tr = Trajectory.load(f)
-            res = pept_report(tr, args.out or f.parent, tracers=args.tracers,
-                              top_thickness_m=None if args.top is None else args.top * 1e-3)
-            print(f"mean speed {res['mean_speed_mm_s']:.3g} mm/s (top region {res['mean_speed_top_mm_s']} mm/s); "
-                  f"tracer z period {res['tracer_z_period_s']} s (below 4 blade periods: "
-                  f"{res.get('tracer_z_fast_period_s')} s), blade period {res['blade_period_s']} s -> "
-                  f"{Path(args.out or f.parent) / 'pept.json'}")
+            out = args.out or (f.parent if args.rotations is None else
+                               f.parent / f"pept_rotations_{args.rotations[0]:g}-{args.rotations[1]:g}")
+            res = pept_report(tr, out, tracers=args.tracers,
+                              top_thickness_m=None if args.top is None else args.top * 1e-3,
+                              rotations=args.rotations)
+            def g(v):
+                return "-" if v is None else f"{v:.3g}"
+            print(f"mean speed {g(res['mean_speed_mm_s'])} mm/s (top region {g(res['mean_speed_top_mm_s'])}, "
+                  f"interior {g(res['mean_speed_interior_mm_s'])}); "
+                  f"tracer z period {g(res['tracer_z_period_s'])} s (below 4 blade periods: "
+                  f"{g(res.get('tracer_z_fast_period_s'))} s), blade period {g(res['blade_period_s'])} s -> "
+                  f"{Path(out) / 'pept.json'}")
             return 0
         if args.command == "verify":
             from .verify import run_verify

@@ -82,13 +82,25 @@ class Trajectory:
     def n_frames(self) -> int:
         return len(self.times_s)
 
-    def blocks(self, max_bytes: int | None = None, velocities: bool = True):
+    def frame_range(self, t_range=None) -> tuple[int, int]:
+        """(first, stop) frame indices of the frames with t_range[0] <= t <= t_range[1] (s; a
+        frame within 1e-9 s of an end counts), all frames without t_range."""
+        if t_range is None:
+            return 0, self.n_frames
+        times = np.asarray(self.times_s, float)
+        return (int(np.searchsorted(times, float(t_range[0]) - 1e-9, "left")),
+                int(np.searchsorted(times, float(t_range[1]) + 1e-9, "right")))
+
+    def blocks(self, max_bytes: int | None = None, velocities: bool = True, t_range=None):
         """(start, stop, t (B,), x (B, N, dim), v (B, N, dim) or None) numpy float64 blocks of
-        consecutive frames, each under max_bytes (64 MiB by default)."""
+        consecutive frames, each under max_bytes (64 MiB by default); `t_range` (t0, t1) in s:
+        only the frames in that window (`frame_range`)."""
         from .io.trajectory_h5 import MAX_BLOCK_BYTES, frame_blocks
         n, dim = self.x.shape[1], self.x.shape[2]
         per_frame = 8 * n * dim * (2 if (velocities and self.v is not None) else 1)
-        for a, b in frame_blocks(self.n_frames, per_frame, max_bytes or MAX_BLOCK_BYTES):
+        first, stop = self.frame_range(t_range)
+        for a, b in frame_blocks(max(stop - first, 0), per_frame, max_bytes or MAX_BLOCK_BYTES):
+            a, b = a + first, b + first
             v = np.asarray(self.v[a:b], float) if (velocities and self.v is not None) else None
             yield a, b, np.asarray(self.times_s[a:b], float), np.asarray(self.x[a:b], float), v
 

@@ -158,6 +158,40 @@ def test_tracer_oscillation_at_the_blade_period_under_a_slow_circulation():
     assert np.isnan(pept.dominant_frequency(t, z, f_min=10.0))      # nothing above the Nyquist-side cut
 
 
+def test_pept_window_of_rotations_reads_only_its_frames(tmp_path):
+    """`pept --rotations FROM TO`: the report of a window of blade rotations uses only the
+    frames inside it (grains at 2 mm/s during the first rotation, 6 mm/s after it; stored as
+    HDF5, read block by block), and a window without frames is refused naming --rotations."""
+    import json
+    from ssf_taichi.cli import main
+    from ssf_taichi.io.pept_plots import pept_report
+    from ssf_taichi.trajectory import Trajectory
+    omega = 5 * 2 * np.pi / 60                       # blade period 12 s
+    t = np.arange(0.0, 36.0, 0.25)
+    F, N = len(t), 20
+    rng = np.random.default_rng(1)
+    x = np.broadcast_to(rng.uniform(-0.03, 0.03, (1, N, 3)), (F, N, 3)).copy()
+    v = np.zeros((F, N, 3))
+    v[..., 2] = np.where(t < 12.0 - 1e-9, 2e-3, 6e-3)[:, None]
+    tr = Trajectory(times_s=t, x=x, radius=np.full(N, 2e-3), v=v,
+                    meta=dict(omega_rad_s=omega, tracers=[0], top_thickness_m=0.005))
+    tr.save(tmp_path / "trajectory.h5")
+    h5 = Trajectory.load(tmp_path / "trajectory.h5")
+    assert h5.frame_range((12.0, 24.0)) == (48, 97)  # both ends count
+    whole = pept_report(h5, tmp_path / "whole")
+    first = pept_report(h5, tmp_path / "first", rotations=(0.0, 0.99))
+    later = pept_report(h5, tmp_path / "later", rotations=(1.0, 3.0))
+    assert first["mean_speed_mm_s"] == pytest.approx(2.0) and later["mean_speed_mm_s"] == pytest.approx(6.0)
+    assert whole["mean_speed_mm_s"] == pytest.approx((48 * 2.0 + 96 * 6.0) / 144)
+    assert later["frames"] == 96 and later["rotations_window"] == [1.0, 3.0]
+    assert main(["pept", str(tmp_path), "--rotations", "1", "3"]) == 0
+    saved = json.loads((tmp_path / "pept_rotations_1-3" / "pept.json").read_text())
+    assert saved["mean_speed_mm_s"] == pytest.approx(6.0)
+    with pytest.raises(SSFInputError, match=r"--rotations 5 6 holds 0 stored frames.*0-2.98 rotations"):
+        pept_report(h5, tmp_path / "none", rotations=(5.0, 6.0))
+    assert main(["pept", str(tmp_path), "--rotations", "2", "1"]) == 2
+
+
 def test_top_region_selects_grains_below_the_local_surface():
     x = np.array([[[0.001, 0.0, 0.10], [0.002, 0.0, 0.085], [0.003, 0.0, 0.05],
                    [0.030, 0.0, 0.02], [0.031, 0.0, -0.001]]])

@@ -151,17 +151,19 @@ def summary(t, x, v, omega: float, tracers, top_thickness: float, top=None) -> d
     return out
 
 
-def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes: int | None = None) -> dict:
+def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes: int | None = None,
+                   t_range=None) -> dict:
     """Everything the PEPT report needs, read block by block from a Trajectory (`blocks()`; a
     lazily loaded trajectory file is never held in memory whole), in two passes (extents, then
     sums). Equal to the array functions on all frames up to round-off: `summary` (its dict),
     hist / hist_top (`speed_histogram` of all samples and of the top region: edges, percent),
     radial (`radial_velocity_map` over the data's rho and z extent), occupancy (`occupancy` on
-    CELL_M cells over the data's box), and the tracers' positions t (F,), tracer_x (F, K, 3)."""
+    CELL_M cells over the data's box), and the tracers' positions t (F,), tracer_x (F, K, 3).
+    `t_range` (t0, t1) in s: only the frames in that window (Trajectory.frame_range)."""
     tracers = list(tracers)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     rho_max = 0.0
-    for _a, _b, _t, x, _v in traj.blocks(max_bytes, velocities=False):
+    for _a, _b, _t, x, _v in traj.blocks(max_bytes, velocities=False, t_range=t_range):
         p = x.reshape(-1, 3)
         lo, hi = np.minimum(lo, p.min(0)), np.maximum(hi, p.max(0))
         rho_max = max(rho_max, float(np.hypot(p[:, 0], p[:, 1]).max()))
@@ -177,7 +179,7 @@ def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes:
     s_sum = s_top = s_in = 0.0
     n_all = n_top = 0
     ts, tr = [], []
-    for _a, _b, t, x, v in traj.blocks(max_bytes):
+    for _a, _b, t, x, v in traj.blocks(max_bytes, t_range=t_range):
         s = speeds_mm_s(v)
         top = top_region(x, top_thickness)
         s_sum += float(s.sum())

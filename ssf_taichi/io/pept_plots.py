@@ -44,19 +44,38 @@ def _save(fig, ax, path, xlabel, ylabel, title, legend=False, equal=False):
     fig.clf()
 
 
-def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thickness_m: float | None = None) -> dict:
+def pept_report(traj, out_dir, omega: float | None = None, tracers=None, top_thickness_m: float | None = None,
+                rotations=None) -> dict:
+    """The PEPT-style report (plots and pept.json in out_dir) of a stored trajectory;
+    `rotations` (from, to): only the frames between those blade rotations."""
     if traj.v is None:
         raise SSFInputError("the trajectory holds no velocities: record it with velocities "
                             "(helix_mixer --set store_every=S)")
     meta = traj.meta or {}
     omega = meta.get("omega_rad_s", 0.0) if omega is None else omega
+    t_range = None
+    if rotations is not None:
+        r0, r1 = (float(r) for r in rotations)
+        if not omega:
+            raise SSFInputError("--rotations needs a turning blade; the trajectory's omega is 0")
+        if not (0.0 <= r0 < r1):
+            raise SSFInputError(f"--rotations {r0:g} {r1:g}: allowed 0 <= FROM < TO (blade rotations)")
+        period = 2 * np.pi / abs(omega)
+        t_range = (r0 * period, r1 * period)
+        first, stop = traj.frame_range(t_range)
+        if stop - first < 2:
+            have = traj.times_s[-1] / period if traj.n_frames else 0.0
+            raise SSFInputError(f"--rotations {r0:g} {r1:g} holds {max(stop - first, 0)} stored frames; "
+                                f"allowed: a window with 2 or more (the trajectory spans 0-{have:.3g} rotations)")
     tracers = list(meta.get("tracers", [0]) if tracers is None else tracers)
     top = meta.get("top_thickness_m", 0.02) if top_thickness_m is None else top_thickness_m
     out = Path(out_dir)
     pdir = out / "plots"
     pdir.mkdir(parents=True, exist_ok=True)
-    an = pept.analyse_blocks(traj, omega, tracers, top)
+    an = pept.analyse_blocks(traj, omega, tracers, top, t_range=t_range)
     res = an["summary"]
+    if rotations is not None:
+        res["rotations_window"] = [r0, r1]
     t, xt = an["t"], an["tracer_x"]              # (F,), (F, K, 3): the tracers only
     edges, pct = an["hist"]
     _e, pct_top = an["hist_top"] if an["any_top"] else (edges, np.zeros(len(edges) - 1))
