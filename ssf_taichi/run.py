@@ -477,7 +477,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
     error = None
     compile_s = None
-    stopped_whole = [False]   # stopped by a signal between chunks: the state can be checkpointed
+    stopped_whole = [False]   # stopped by a signal between launches: the state can be checkpointed
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
     restoring = False   # while the checkpoint goes in: a failure then leaves the folder as it was
     try:
@@ -539,7 +539,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     finally:
         stop.armed = False      # a second signal must not cut the clean-up short
         bar.close()
-        if stopped_whole[0] and ck_every:   # a stop signal between chunks: go on later from there
+        if stopped_whole[0] and ck_every:   # a stop signal between launches: go on later from there
             try:
                 write_checkpoint("interrupted")
                 log(f"checkpoint written at step {sim.step_count} (t = {sim.t:.6g} s): "

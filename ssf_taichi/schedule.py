@@ -8,8 +8,9 @@ None: never again), and `fired(sim)` is called after it fired. Triggers:
   AtTimes(times_s)     fires once at each listed time (events: create bonds, change aeration).
 `Schedule.add(trigger, action, name)` registers `action(sim)`; `Schedule.advance(sim, n)` moves
 the integrator n steps in chunks that end exactly at the next firing step and runs every due
-action in the order added (`stop`: a callable asked after each chunk that can end it early). The Simulation keeps one schedule for module updates and guard
-checks; the run driver adds its writers (metrics, frames) to it.
+action in the order added (`stop`: a callable asked after each chunk that can end it early).
+The Simulation keeps one schedule for module updates and guard checks; the run driver adds its
+writers (metrics, frames) to it.
 """
 from __future__ import annotations
 
