@@ -8,7 +8,8 @@ the dispersion coefficient D fitted to the axial profiles (Eq. 3.10, 9 terms; do
 section 4) against Table 3.I (simulation / experiment: 4e-5 / 7e-5 m^2/rev without baffles,
 1.6e-4 / 5e-4 with straight baffles), the rotations to S = 0.9 extrapolated by Eq. 3.10 (thesis
 122 / 28), the mean radial entropy and, for curved baffles, the rotations to S = 0.9 of the
-slice entropy (thesis: about 3). Each case's axial profiles are plotted as Fig. 3.6 in its run
+slice entropy (thesis: about 3); for a run under way, D and the rotations to S = 0.9 so far,
+fitted to the axial profiles in its checkpoint (interim: the thesis fits 5-7 rotations). Each case's axial profiles are plotted as Fig. 3.6 in its run
 folder (plots/axial_profiles.png). The runs are one sweep (resumable: a killed or interrupted
 run continues from its checkpoint, so the ~1 h per rotation per run can span sessions). All
 cases share one dask cluster (--workers runs side by side, one Taichi thread each).
@@ -59,6 +60,28 @@ def _metrics_rotations(path: Path) -> list:
     return [float(rows[-1]["rotations"])] if rows else []
 
 
+def interim_dispersion(run: Path):
+    """(D in m^2/rev, rotations, rotations to S = 0.9 by Eq. 3.10) fitted as at the end of a
+    run (analysis_run: every axial profile after 0.05 rotation) to the profiles in the checkpoint
+    of a run under way; (None, None, None) without a checkpoint or profiles."""
+    import numpy as np
+    from ssf_taichi import checkpoint
+    from ssf_taichi.analysis.axial import MIXED_ENTROPY, fit_dispersion, rotations_to_mixed
+    f = run / checkpoint.FILE_NAME
+    if not f.is_file():
+        return None, None, None
+    prof = [(n, np.asarray(c), np.asarray(C)) for n, c, C in checkpoint.load(f)["run_state"].get("profiles", [])]
+    use = [(n, c, C) for n, c, C in prof if n > 0.05]
+    if not use:
+        return None, None, None
+    width = float(use[0][1][1] - use[0][1][0])
+    L = width * len(use[0][1])          # slice centres from the middle, n slices over the drum
+    D = fit_dispersion([c + L / 2 for _, c, _ in use], [C for _, _, C in use], [n for n, _, _ in use], L,
+                       slice_width_m=width)
+    n_mix = float(rotations_to_mixed(D, L, MIXED_ENTROPY, len(use[0][1]))) if D > 0 else None
+    return float(D), float(use[-1][0]), n_mix
+
+
 def report(a, out: Path):
     print(f"{'case':<14} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
           f"{'thesis':>9} {'radial S':>9} {'run h':>6}")
@@ -77,15 +100,20 @@ def report(a, out: Path):
             rot = max([rot] + _metrics_rotations(runs[0] / "metrics.csv"))
         D = rs.get("dispersion_m2_per_rev")
         n = rs.get("rotations_to_axial_mixed")
+        interim = None
+        if s.get("status") != "completed" and D is None and fixed["colouring"] == "halves":
+            D, interim, n = interim_dispersion(runs[0])   # so far, from the checkpoint's profiles
         th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
-        row = dict(case=name, status=s.get("status"), rotations=rot, D=D, N=n, radial_entropy=rs.get("final_entropy"),
+        row = dict(case=name, status=s.get("status"), rotations=rot, D=D, D_interim_rotations=interim, N=n,
+                   radial_entropy=rs.get("final_entropy"),
                    mixing_rotations=rs.get("mixing_time_rotations"),
                    run_h=(s.get("total_time_s") or s.get("checkpoint", {}).get("wall_time_s") or 0) / 3600)
         rows.append(row)
         def f(v, spec):
             return "-" if v is None else format(v, spec)
         print(f"{name:<14} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
-              f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')})")
+              f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')}"
+              + (f"; D so far, from the profiles of {interim:.2f} rotations)" if interim else ")"))
     (out / "table.json").parent.mkdir(parents=True, exist_ok=True)
     (out / "table.json").write_text(json.dumps(rows, indent=2, default=float))
 
