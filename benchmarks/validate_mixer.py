@@ -131,6 +131,36 @@ def rpm_ratios(out: Path) -> dict:
                                            "case2": [slow[k] for k in ("mean_speed_mm_s", "mean_speed_top_mm_s", "mean_speed_interior_mm_s")]}}
 
 
+def plot_entropy(out: Path, path: Path) -> Path:
+    """Entropy of mixing against blade rotations of every case folder in `out` (finished or
+    not; as thesis Fig. 4.10), one line per case, labelled by substrate, rpm and blade width."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for d in sorted(p for p in out.glob("case*") if (p / "metrics.csv").is_file()):
+        data = np.genfromtxt(d / "metrics.csv", delimiter=",", names=True)
+        if data.size < 2:
+            continue
+        ps = json.loads((d / "summary.json").read_text()).get("parameters_si", {})
+        rpm = abs(ps.get("omega_rad_s", 0.0)) * 60 / (2 * np.pi)
+        label = (f"{d.name}: {ps.get('substrate', '?')}, {rpm:.0f} rpm, {1e3 * ps.get('blade_width_m', 0):.0f} mm blade"
+                 + ("" if ps.get("wall_friction", True) else ", no wall friction"))
+        ax.plot(data["rotations"], data["entropy"], "-" if ps.get("substrate") == "wheat" else "--", label=label)
+    ax.axhline(0.87, color="0.6", lw=0.8, ls=":")
+    ax.text(0.2, 0.875, "thesis plateau 0.87 (wheat, 30-40 rotations)", fontsize=7, color="0.4")
+    ax.set_xlabel("blade rotations")
+    ax.set_ylabel("entropy of mixing S (-), cells of 2 d_p")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    ax.set_title("helical mixer: entropy of mixing (cf. thesis Fig. 4.10)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
@@ -143,8 +173,13 @@ def main(argv=None):
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--compare", action="store_true",
                     help="only print the 5-vs-1 rpm speed ratios over the same rotations (no runs)")
+    ap.add_argument("--plot", metavar="PNG", help="only plot the entropy of every case folder against "
+                    "blade rotations (no runs)")
     a = ap.parse_args(argv)
     out = Path(a.out)
+    if a.plot:
+        print(plot_entropy(out, Path(a.plot)))
+        return None
     if a.compare:
         r = rpm_ratios(out)
         print(json.dumps(r, indent=1) if r else "cases 1 and 2 need stored trajectories beyond "
