@@ -502,3 +502,28 @@ def test_dem_time_estimate_follows_kernel_and_threads():
         dem_time(36000, 0, 1000, "serial", 1)["dem_time_s"])
     assert dem_time(36000, 0, 1000, "parallel", 2)["dem_time_s"] == pytest.approx(
         dem_time(36000, 0, 1000, "serial", 2)["dem_time_s"])
+
+
+def test_stop_signals_defer_the_first_signal_in_the_time_loop():
+    """In the time loop the first SIGINT/SIGTERM is only recorded (the run stops after the
+    current launch and checkpoints there); a second one raises at once; outside the loop the
+    first one raises; after the run (disarmed) signals are only recorded."""
+    from ssf_taichi.errors import RunInterrupted
+    from ssf_taichi.run import _StopSignals
+    s = _StopSignals()
+    s.deferred = True
+    s._handle(signal.SIGTERM, None)
+    assert s.pending and s.armed and s.received == signal.SIGTERM
+    with pytest.raises(RunInterrupted) as e:
+        s._handle(signal.SIGINT, None)
+    assert e.value.exit_status == 130 and not s.armed           # the signal that stopped it at once
+    s2 = _StopSignals()
+    with pytest.raises(RunInterrupted):
+        s2._handle(signal.SIGINT, None)
+    s2._handle(signal.SIGTERM, None)                             # disarmed: recorded, no raise
+    s3 = _StopSignals()
+    s3.deferred = True
+    s3._handle(signal.SIGINT, None)
+    with pytest.raises(RunInterrupted) as e:
+        s3.raise_pending()
+    assert e.value.exit_status == 130
