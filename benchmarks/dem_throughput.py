@@ -14,7 +14,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
              wall time per blade rotation, geometry neighbours per grain (--mixer),
   breakdown  time per step of drum2d split into list/grid rebuild, force terms and integration
-             (--breakdown).
+             (--breakdown); of the thesis drum3d by force term, integration, geometry, list
+             rebuilds and guards (--breakdown-drum3d).
 Particle-steps count grains only; geometry particles (baffles) are reported separately.
 
     python benchmarks/dem_throughput.py                          # drum2d + 10k/36k/100k boxes, both kernels
@@ -222,6 +223,77 @@ def breakdown(steps: int = 2000) -> dict:
             "force terms and the rest (by difference)": 1e6 * (total - rebuild * per - integ)}
 
 
+@ti.kernel
+def _k_term(sim: ti.template(), term: ti.template(), dt: ti.f64, n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        term.apply(0.0, dt)   # adds into f (not cleared): the same work each time
+
+
+@ti.kernel
+def _k_clear_integrate(sim: ti.template(), n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim._clear_forces()
+        sim.integrator.update(0.0)
+
+
+@ti.kernel
+def _k_geometry(sim: ti.template(), dt: ti.f64, n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim._move_geometry(0.0, dt)
+
+
+@ti.kernel
+def _k_rebuild(sim: ti.template(), n: ti.i32):
+    ti.loop_config(serialize=True)
+    for _k in range(n):
+        sim.nl.rebuild[None] = 1
+        sim.nl.build(False)
+
+
+def _best_ms(fn, n: int, repeats: int = 3) -> float:
+    fn(2)
+    ti.sync()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(n)
+        ti.sync()
+        best = min(best, (time.perf_counter() - t0) / n)
+    return 1e3 * best
+
+
+def breakdown_drum3d(steps: int = 600) -> dict:
+    """ms per step of the thesis drum3d (straight baffles, spin, 2 rpm) with the serial kernel:
+    the full step (guards included and not), each force term alone, clearing + integration,
+    moving the geometry, one list rebuild and one guard check (each timed in its own serial
+    launch), and the rebuilds per 1000 steps."""
+    scene = load_scene("drum3d")
+    setup = scene.build(resolve_params(scene, {"baffles": "straight", "rpm": 2.0}), Context(log=lambda s: None))
+    sim = Simulation(setup.model, kernel="serial")
+    sim.warmup()
+    sim.advance(300, check=False)
+    out = {}
+    b0, s0 = sim.nl.builds[None], sim.step_count
+    out["full step, no guards"] = _best_ms(lambda n: sim.advance(n, check=False), steps)
+    per = (sim.nl.builds[None] - b0) / (sim.step_count - s0)
+    for term in sim.terms:
+        out[f"term {term.name}"] = _best_ms(lambda n, term=term: _k_term(sim, term, sim.dt, n), steps // 2)
+    out["clear forces + integration"] = _best_ms(lambda n: _k_clear_integrate(sim, n), steps // 2)
+    if sim.ng:
+        out["move geometry"] = _best_ms(lambda n: _k_geometry(sim, sim.dt, n), steps // 2)
+    rebuild = _best_ms(lambda n: _k_rebuild(sim, n), 10)
+    out["one list + grid rebuild"] = rebuild
+    out["rebuilds per 1000 steps (count)"] = 1000 * per
+    out["rebuild amortised per step"] = rebuild * per
+    check = _best_ms(lambda n: [sim.check() for _ in range(n)], 3)
+    out["one guard check (every %d steps)" % sim.check_every] = check
+    out["guards amortised per step"] = check / sim.check_every
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="*", default=[10000, 36000, 100000])
@@ -236,6 +308,8 @@ def main(argv=None):
     ap.add_argument("--no-drum2d", action="store_true")
     ap.add_argument("--drum3d", action="store_true", help="thesis 3D drum, minutes per rotation")
     ap.add_argument("--breakdown", action="store_true", help="drum2d per-step time breakdown")
+    ap.add_argument("--breakdown-drum3d", action="store_true",
+                    help="thesis drum3d per-step time by part (serial kernel)")
     ap.add_argument("--mixer", action="store_true", help="helical mixer case 1, minutes per rotation")
     ap.add_argument("--mixer-spacing", type=float, nargs="*", default=[None],
                     help="blade particle spacings (mm) to time; default the scene's")
@@ -265,6 +339,8 @@ def main(argv=None):
                 rows.append(bench_mixer(500, 1, sp, k))
     if a.breakdown:
         extra["breakdown_us"] = breakdown()
+    if a.breakdown_drum3d:
+        extra["breakdown_drum3d_ms"] = breakdown_drum3d()
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "
           f"taichi={'.'.join(map(str, ti.__version__))}")
     print(f"{'case':<58} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
@@ -279,6 +355,10 @@ def main(argv=None):
         print("drum2d per-step breakdown (us; rebuilds per 1000 steps as a count):")
         for k, v in extra["breakdown_us"].items():
             print(f"  {k:<44} {v:8.2f}")
+    if "breakdown_drum3d_ms" in extra:
+        print("thesis drum3d per-step breakdown, serial kernel (ms; each part in its own launch):")
+        for k, v in extra["breakdown_drum3d_ms"].items():
+            print(f"  {k:<44} {v:8.3f}")
     print("targets: drum2d >= 2e4 steps/s; ns/grain-step flat within 20 % from 1e4 to 1e6; "
           "drum3d <= 20 min/rotation")
     if a.json:
