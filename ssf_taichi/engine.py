@@ -702,7 +702,9 @@ class Simulation:
         return self.check()
 
     def warmup(self) -> float:
-        """Compile the step kernel (JIT) without advancing; returns seconds spent."""
+        """Compile the step kernel (JIT); returns seconds spent. The serial and partitioned
+        kernels take no step; the parallel kernel compiles on its first step, so it advances one
+        (step_count counts it)."""
         self._set_step_coefficients()
         return self.integrator.warmup()
 
