@@ -14,8 +14,8 @@ Contract
       options=None, first_seed=0, priority=None) -> dict`
       runs every RunSpec through `run.run_scene` into out_dir/runs/<name>/ (the usual outputs;
       `log.txt` with the run's log, `error.txt` with the traceback of a failed run), one Taichi
-      CPU thread per run (TI_CPU_MAX_NUM_THREADS=1 in the worker; a worker process runs one run
-      at a time, whatever its thread count). Where: a dask LocalCluster of `workers` processes
+      CPU thread per run (run_scene(threads=1), and TI_CPU_MAX_NUM_THREADS=1 in the workers it
+      starts; a worker process runs one run at a time, whatever its thread count). Where: a dask LocalCluster of `workers` processes
       (default: the CPU cores), or, given `scheduler` (an address such as tcp://host:8786), the
       workers of that running scheduler (they must import ssf_taichi and see out_dir).
       A run whose summary.json says `completed` with the same parameters (a parameter the scene
@@ -186,8 +186,10 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
     """One run of the sweep (executed on a dask worker); never raises for a failed run. `extra`:
     more run_scene keyword arguments (metrics_every_s, stop_when, checkpoint_every_s). `resume`:
     continue the run in `out` from its checkpoint (a run killed or interrupted earlier)."""
-    os.environ["TI_CPU_MAX_NUM_THREADS"] = "1"
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
+    # one CPU thread per run, passed to the run (not set in os.environ: a sweep run in-process
+    # must not leave the caller's later Taichi runtimes with one thread)
+    kw = {"threads": 1, **(extra or {})}
     out = Path(out)
     t0 = time.perf_counter()
     with _RUN_LOCK:
@@ -206,11 +208,11 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 if resume:
                     log(f"resuming from {out / 'checkpoint.npz'}")
                     run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,
-                              progress=False, log=log, resume=True, **(extra or {}))
+                              progress=False, log=log, resume=True, **kw)
                 else:
                     run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,
                               frames=frames, movie="gif" if frames else "none", precision=precision,
-                              seed=seed, progress=False, log=log, **(extra or {}))
+                              seed=seed, progress=False, log=log, **kw)
             except BaseException as e:  # noqa: BLE001 - recorded in the row; the sweep goes on
                 err = f"{type(e).__name__}: {e}"
                 (out / "error.txt").write_text(traceback.format_exc())

@@ -472,8 +472,13 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
         if seen["n"] == 40:
             raise KeyboardInterrupt
         return False
+    threads_env = os.environ.get("TI_CPU_MAX_NUM_THREADS")
     ref = run_one(scene, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
     assert ref["status"] == "completed"
+    # one thread for the run, and the caller's environment left as it was (an in-process sweep
+    # once left every later Taichi runtime of the process with one thread)
+    assert json.loads((tmp_path / "ref" / "summary.json").read_text())["threads"] == 1
+    assert os.environ.get("TI_CPU_MAX_NUM_THREADS") == threads_env
     out = tmp_path / "sw"
     first = run_one(scene, {"k": "1"}, 0, None, 0.002, out / "runs" / "k=1_seed0",
                     extra=dict(checkpoint_every_s=1e-9, stop_when=stop))
