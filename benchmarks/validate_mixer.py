@@ -123,7 +123,15 @@ def rpm_ratios(out: Path) -> dict:
         return {}
     r1 = min(spans)
     fast, slow = (window_speeds(out / c, RPM_WINDOW_FROM, r1) for c in ("case1", "case2"))
-    return {"rpm_window_rotations": [RPM_WINDOW_FROM, r1],
+    disp = {}
+    if fast.get("mean_displacement_speed_top_mm_s") and slow.get("mean_displacement_speed_top_mm_s"):
+        ks = ("mean_displacement_speed_mm_s", "mean_displacement_speed_top_mm_s", "mean_displacement_speed_interior_mm_s")
+        disp = {"top_displacement_speed_ratio_5_over_1_rpm_same_rotations":
+                    fast[ks[1]] / slow[ks[1]],
+                "interior_displacement_speed_ratio_5_over_1_rpm_same_rotations": fast[ks[2]] / slow[ks[2]],
+                "displacement_speeds_mm_s_same_rotations": {"case1": [fast[k] for k in ks],
+                                                            "case2": [slow[k] for k in ks]}}
+    return {**disp, "rpm_window_rotations": [RPM_WINDOW_FROM, r1],
             "top_speed_ratio_5_over_1_rpm_same_rotations": fast["mean_speed_top_mm_s"] / slow["mean_speed_top_mm_s"],
             "interior_speed_ratio_5_over_1_rpm_same_rotations":
                 fast["mean_speed_interior_mm_s"] / slow["mean_speed_interior_mm_s"],

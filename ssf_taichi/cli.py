@@ -285,7 +285,9 @@ def _main(argv) -> int:
             def g(v):
                 return "-" if v is None else f"{v:.3g}"
             print(f"mean speed {g(res['mean_speed_mm_s'])} mm/s (top region {g(res['mean_speed_top_mm_s'])}, "
-                  f"interior {g(res['mean_speed_interior_mm_s'])}); "
+                  f"interior {g(res['mean_speed_interior_mm_s'])}); from displacements between frames "
+                  f"{g(res.get('mean_displacement_speed_mm_s'))} mm/s (top {g(res.get('mean_displacement_speed_top_mm_s'))}, "
+                  f"interior {g(res.get('mean_displacement_speed_interior_mm_s'))}); "
                   f"tracer z period {g(res['tracer_z_period_s'])} s (below 4 blade periods: "
                   f"{g(res.get('tracer_z_fast_period_s'))} s), blade period {g(res['blade_period_s'])} s -> "
                   f"{Path(out) / 'pept.json'}")

@@ -187,9 +187,38 @@ def test_pept_window_of_rotations_reads_only_its_frames(tmp_path):
     assert main(["pept", str(tmp_path), "--rotations", "1", "3"]) == 0
     saved = json.loads((tmp_path / "pept_rotations_1-3" / "pept.json").read_text())
     assert saved["mean_speed_mm_s"] == pytest.approx(6.0)
+    # displacement speeds: x does not move, so 0 however fast the stored velocities
+    assert later["mean_displacement_speed_mm_s"] == 0.0 and first["mean_displacement_speed_mm_s"] == 0.0
     with pytest.raises(SSFInputError, match=r"--rotations 5 6 holds 0 stored frames.*0-2.98 rotations"):
         pept_report(h5, tmp_path / "none", rotations=(5.0, 6.0))
     assert main(["pept", str(tmp_path), "--rotations", "2", "1"]) == 2
+
+
+def test_displacement_speed_ignores_rattle_and_spans_blocks(tmp_path):
+    """PEPT's speed read-out: grains drifting at 3 mm/s on average (2.5-3.5 mm/s) whose stored
+    velocities also rattle (+-40 mm/s, alternating): the mean displacement speed over every pair
+    of consecutive frames is the drift (distance / time, with the pairs across the boundaries of
+    a file read in blocks of 7 frames), the instantaneous mean speed is not."""
+    from ssf_taichi.trajectory import Trajectory
+    t = np.arange(0.0, 20.0, 0.25)
+    F, N = len(t), 30
+    x0 = np.random.default_rng(3).uniform(-0.03, 0.03, (N, 3))
+    path = 3e-3 * t + 0.5e-3 * np.sin(t)                         # monotonic
+    x = x0[None] + path[:, None, None] * np.array([0.0, 0.6, 0.8])
+    v = np.zeros((F, N, 3))
+    v[..., 0] = np.where(np.arange(F) % 2, 40e-3, -40e-3)[:, None]
+    v[..., 1], v[..., 2] = 1.8e-3, 2.4e-3
+    Trajectory(times_s=t, x=x, radius=np.full(N, 2e-3), v=v,
+               meta=dict(omega_rad_s=0.5, tracers=[0], top_thickness_m=0.005)).save(tmp_path / "t.h5")
+    tr = Trajectory.load(tmp_path / "t.h5")
+    an = pept.analyse_blocks(tr, 0.5, [0], 0.005, max_bytes=8 * N * 3 * 2 * 7)   # blocks of 7 frames
+    summ = an["summary"]
+    assert summ["mean_displacement_speed_mm_s"] == pytest.approx(1e3 * (path[-1] - path[0]) / (t[-1] - t[0]), rel=1e-9)
+    assert summ["mean_speed_mm_s"] > 40.0
+    w = pept.analyse_blocks(tr, 0.5, [0], 0.005, t_range=(5.0, 10.0))["summary"]
+    k0, k1 = tr.frame_range((5.0, 10.0))
+    assert w["mean_displacement_speed_mm_s"] == pytest.approx(1e3 * (path[k1 - 1] - path[k0]) / (t[k1 - 1] - t[k0]), rel=1e-9)
+    tr.close()
 
 
 def test_top_region_selects_grains_below_the_local_surface():

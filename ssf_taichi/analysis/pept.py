@@ -159,7 +159,11 @@ def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes:
     hist / hist_top (`speed_histogram` of all samples and of the top region: edges, percent),
     radial (`radial_velocity_map` over the data's rho and z extent), occupancy (`occupancy` on
     CELL_M cells over the data's box), and the tracers' positions t (F,), tracer_x (F, K, 3).
-    `t_range` (t0, t1) in s: only the frames in that window (Trajectory.frame_range)."""
+    `t_range` (t0, t1) in s: only the frames in that window (Trajectory.frame_range). The
+    summary adds mean_displacement_speed(_top, _interior)_mm_s: the displacement between
+    consecutive stored frames over their interval (PEPT's read-out: a tracked position, not the
+    instantaneous velocity, which also carries the grains' rattle in their contacts), the
+    region by the earlier frame of each pair."""
     tracers = list(tracers)
     lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
     rho_max = 0.0
@@ -178,10 +182,26 @@ def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes:
     occ = np.zeros([len(e) - 1 for e in oe])
     s_sum = s_top = s_in = 0.0
     n_all = n_top = 0
+    d_sum, d_top, d_in, nd_all, nd_top = 0.0, 0.0, 0.0, 0, 0   # displacement speeds
+    prev = None    # the last frame of the block before: (t, x, its top mask)
     ts, tr = [], []
     for _a, _b, t, x, v in traj.blocks(max_bytes, t_range=t_range):
         s = speeds_mm_s(v)
         top = top_region(x, top_thickness)
+        # PEPT's read-out: the displacement between consecutive stored frames over their interval
+        # (instantaneous DEM velocities also carry the grains' rattle in their contacts)
+        xs, tt, tops = (x, t, top) if prev is None else (np.concatenate([prev[1][None], x]),
+                                                         np.concatenate([[prev[0]], t]),
+                                                         np.concatenate([prev[2][None], top]))
+        if len(tt) > 1:
+            ds = 1e3 * np.linalg.norm(np.diff(xs, axis=0), axis=-1) / np.diff(tt)[:, None]
+            tp = tops[:-1]
+            d_sum += float(ds.sum())
+            d_top += float(ds[tp].sum())
+            d_in += float(ds[~tp].sum())
+            nd_all += ds.size
+            nd_top += int(tp.sum())
+        prev = (t[-1], x[-1], top[-1])
         s_sum += float(s.sum())
         n_all += s.size
         s_top += float(s[top].sum())
@@ -199,9 +219,13 @@ def analyse_blocks(traj, omega: float, tracers, top_thickness: float, max_bytes:
     t = np.concatenate(ts)
     tracer_x = np.concatenate(tr) if tr else np.zeros((0, len(tracers), 3))
     n_in = n_all - n_top
+    nd_in = nd_all - nd_top
     summ = dict(mean_speed_mm_s=s_sum / n_all if n_all else float("nan"),
                 mean_speed_top_mm_s=s_top / n_top if n_top else None,
                 mean_speed_interior_mm_s=s_in / n_in if n_in else None,
+                mean_displacement_speed_mm_s=d_sum / nd_all if nd_all else None,
+                mean_displacement_speed_top_mm_s=d_top / nd_top if nd_top else None,
+                mean_displacement_speed_interior_mm_s=d_in / nd_in if nd_in else None,
                 top_region_thickness_m=top_thickness)
     summ.update(tracer_z(t, [tracer_x[:, k, 2] for k in range(len(tracers))], omega))
     summ.update(samples=int(n_all), frames=int(len(t)), duration_s=float(t[-1] - t[0]) if len(t) > 1 else 0.0)
