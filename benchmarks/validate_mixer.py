@@ -56,10 +56,15 @@ def run_case(case, a, out: Path, extra=()):
     return tag, (json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"})
 
 
+def trajectory_file(d: Path):
+    """The trajectory a run folder stores (trajectory.h5, or the .npz of older runs), or None."""
+    return next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+
+
 def bed_turning(d: Path):
     """Mean angular speed (rad/s) of the grains about the axis over the stored trajectory."""
     from ssf_taichi.trajectory import Trajectory
-    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    f = trajectory_file(d)
     if f is None:
         return None
     tr = Trajectory.load(f)          # read block by block (an .h5 file is never loaded whole)
@@ -81,7 +86,7 @@ def window_speeds(d: Path, r0: float, r1: float):
     rotations r0 and r1, from its stored trajectory; None without one."""
     from ssf_taichi.analysis import pept
     from ssf_taichi.trajectory import Trajectory
-    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    f = trajectory_file(d)
     if f is None:
         return None
     tr = Trajectory.load(f)
@@ -99,7 +104,7 @@ def window_speeds(d: Path, r0: float, r1: float):
 def stored_rotations(d: Path):
     """Blade rotations spanned by the trajectory stored in run folder d (None without one)."""
     from ssf_taichi.trajectory import Trajectory
-    f = next((d / n for n in ("trajectory.h5", "trajectory.npz") if (d / n).exists()), None)
+    f = trajectory_file(d)
     if f is None:
         return None
     tr = Trajectory.load(f)
@@ -123,20 +128,16 @@ def rpm_ratios(out: Path) -> dict:
         return {}
     r1 = min(spans)
     fast, slow = (window_speeds(out / c, RPM_WINDOW_FROM, r1) for c in ("case1", "case2"))
-    disp = {}
-    if fast.get("mean_displacement_speed_top_mm_s") and slow.get("mean_displacement_speed_top_mm_s"):
-        ks = ("mean_displacement_speed_mm_s", "mean_displacement_speed_top_mm_s", "mean_displacement_speed_interior_mm_s")
-        disp = {"top_displacement_speed_ratio_5_over_1_rpm_same_rotations":
-                    fast[ks[1]] / slow[ks[1]],
-                "interior_displacement_speed_ratio_5_over_1_rpm_same_rotations": fast[ks[2]] / slow[ks[2]],
-                "displacement_speeds_mm_s_same_rotations": {"case1": [fast[k] for k in ks],
-                                                            "case2": [slow[k] for k in ks]}}
-    return {**disp, "rpm_window_rotations": [RPM_WINDOW_FROM, r1],
-            "top_speed_ratio_5_over_1_rpm_same_rotations": fast["mean_speed_top_mm_s"] / slow["mean_speed_top_mm_s"],
-            "interior_speed_ratio_5_over_1_rpm_same_rotations":
-                fast["mean_speed_interior_mm_s"] / slow["mean_speed_interior_mm_s"],
-            "speeds_mm_s_same_rotations": {"case1": [fast[k] for k in ("mean_speed_mm_s", "mean_speed_top_mm_s", "mean_speed_interior_mm_s")],
-                                           "case2": [slow[k] for k in ("mean_speed_mm_s", "mean_speed_top_mm_s", "mean_speed_interior_mm_s")]}}
+    res = {"rpm_window_rotations": [RPM_WINDOW_FROM, r1]}
+    # instantaneous velocities, and displacements between frames (PEPT's read-out)
+    for tag, stem in (("", "mean_speed"), ("displacement_", "mean_displacement_speed")):
+        ks = (f"{stem}_mm_s", f"{stem}_top_mm_s", f"{stem}_interior_mm_s")
+        if not (fast.get(ks[1]) and slow.get(ks[1])):
+            continue
+        res[f"top_{tag}speed_ratio_5_over_1_rpm_same_rotations"] = fast[ks[1]] / slow[ks[1]]
+        res[f"interior_{tag}speed_ratio_5_over_1_rpm_same_rotations"] = fast[ks[2]] / slow[ks[2]]
+        res[f"{tag}speeds_mm_s_same_rotations"] = {"case1": [fast[k] for k in ks], "case2": [slow[k] for k in ks]}
+    return res
 
 
 def plot_entropy(out: Path, path: Path) -> Path:
