@@ -155,7 +155,7 @@ def run_all(a, out: Path):
 
         jobs.append(dict(scene="drum2d", grid={key: [str(v) for _l, v, _t in cases]}, fixed=fixed,
                          seeds=1 if study == "large_rpm" else a.seeds, out_dir=out / study,
-                         progress=False, options=options, first_seed=a.seed, priority=priority,
+                         progress=False, options=options, first_seed=a.seed, priority=priority, extend=a.extend,
                          log=lambda s, study=study: print(f"[{study}] {s}", flush=True)))
     for e in run_sweeps(jobs, workers=a.workers, scheduler=a.scheduler):
         print("error:", e)
@@ -270,6 +270,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--max-rotations", type=float, default=None,
                     help="rotation budget per run (default 2 x thesis value + 1)")
+    ap.add_argument("--extend", action="store_true",
+                    help="with a larger budget: continue the runs that ended unmixed at the old one "
+                         "from their checkpoints (runs that mixed count as finished)")
     ap.add_argument("--probe-rotations", type=float, default=0.5, help="length of the D = 1.0 m angle probes")
     ap.add_argument("--large-rpm", type=float, default=2.0, help="rpm of the D = 1.0 m mixing runs")
     ap.add_argument("--large-rotations", type=float, default=21.0, help="rotation budget at D = 1.0 m")

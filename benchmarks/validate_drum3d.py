@@ -45,7 +45,7 @@ def run(a, out: Path):
                          seeds=1, rotations=a.rotations, out_dir=out / name, frames=a.frames,
                          progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
                          options=lambda p: dict(checkpoint_every_s=300.0),
-                         priority=lambda p, seed, rank=rank: -rank))
+                         priority=lambda p, seed, rank=rank: -rank, extend=a.extend))
     for e in run_sweeps(jobs, workers=a.workers):
         print("error:", e)
 
@@ -122,6 +122,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--rotations", type=float, default=5.0)
+    ap.add_argument("--extend", action="store_true",
+                    help="take runs that are shorter than --rotations (finished or not) on to it from "
+                         "their checkpoints, e.g. the thesis' 7 rotations after 5")
     ap.add_argument("--rpm", type=float, default=2.0)
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--workers", type=int, default=None)

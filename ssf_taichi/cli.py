@@ -129,6 +129,9 @@ def _add_sweep_parser(sub) -> None:
     sw.add_argument("--frames", type=_positive_int, default=0, help="frames per run (default 0 = none)")
     sw.add_argument("--precision", choices=("f32", "f64"), default="f64")
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--extend", action="store_true",
+                    help="continue runs shorter than --rotations/--duration (finished or not) from their "
+                         "checkpoints instead of starting them again")
 
 
 def _run_sweep(args) -> int:
@@ -137,7 +140,7 @@ def _run_sweep(args) -> int:
     res = run_sweep(args.name, parse_grid(args.grid), fixed=parse_set_args(args.sets), seeds=args.seeds,
                     rotations=args.rotations, duration_s=args.duration, out_dir=args.out,
                     scheduler=args.scheduler, workers=args.workers, frames=args.frames,
-                    precision=args.precision, progress=not args.no_progress)
+                    precision=args.precision, progress=not args.no_progress, extend=args.extend)
     failed = [r for r in res["runs"] if r["status"] != "completed"]
     print(f"sweep: {len(res['runs']) - len(failed)} of {len(res['runs'])} runs completed "
           f"({res['skipped']} finished earlier) -> {res['csv']}")
@@ -196,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "(an --out holding a run is refused otherwise)")
     og.add_argument("--resume", metavar="DIR",
                     help="continue the run in DIR from its last checkpoint, with its own settings")
+    sc.add_argument("--extend", action="store_true",
+                    help="with --resume DIR and --rotations/--duration: continue the run, finished or "
+                         "not, to this longer total length, at its own metrics and frame cadence")
     sc.add_argument("--checkpoint-every", type=_float, default=None, metavar="SECONDS",
                     help="write checkpoint.npz (the complete state) every SECONDS of wall time and at "
                          "the end (default 300, or the resumed run's; 0 = never)")
@@ -266,7 +272,7 @@ def _main(argv) -> int:
                       duration_s=args.duration, out_dir=out, frames=args.frames,
                       movie=args.movie, live=args.live, arch=args.arch, precision=args.precision,
                       seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress,
-                      overwrite=args.overwrite, resume=bool(args.resume),
+                      overwrite=args.overwrite, resume=bool(args.resume), extend=args.extend,
                       checkpoint_every_s=args.checkpoint_every, threads=args.threads)
             return 0
         if args.command == "pept":

@@ -22,7 +22,11 @@ complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues t
 dt, precision, frames; overrides or a run length given with it must agree), appending to the
 same metrics.csv, frames and summary.json, so that the outputs equal those of an uninterrupted
 run; a checkpoint that cannot be restored (another code version) is refused naming --resume,
-and the folder is left resumable as it was. Returns the summary dict.
+and the folder is left resumable as it was. `extend=True` with `resume` continues a run, finished
+or not, to a longer length (`rotations` or `duration_s`, the new total, longer than the run's
+own): the metrics and frame cadence stay the run's, so the outputs equal those of a run started
+with the longer length (the extra sample a finished run took at its end, off the cadence, is
+dropped). Returns the summary dict.
 """
 from __future__ import annotations
 
@@ -127,7 +131,7 @@ def _check_args(a: dict) -> dict:
         out["out_dir"] = v.text("out", a["out_dir"])
     out["frames"] = v.integer("frames", a["frames"], lo=0, hi=10 ** 6, allow_none=True)
     v.choice("movie", a["movie"], ("mp4", "gif", "none"))
-    for k in ("live", "unsafe", "progress", "overwrite", "resume"):
+    for k in ("live", "unsafe", "progress", "overwrite", "resume", "extend"):
         out[k] = v.flag(k, a[k])
     v.choice("arch", a["arch"], runtime.ARCHES)
     if a["arch"] == "cuda" and not runtime._has_nvidia():
@@ -148,6 +152,9 @@ def _check_args(a: dict) -> dict:
     if out["resume"] and not out["out_dir"]:
         raise SSFInputError("--resume needs the run folder; allowed: --resume DIR (a folder holding "
                             "checkpoint.npz)")
+    if out["extend"] and not (out["resume"] and (out["rotations"] is not None or out["duration_s"] is not None)):
+        raise SSFInputError("--extend needs --resume DIR and the new total length; allowed: --resume DIR "
+                            "--extend --rotations R (or --duration S), longer than the run's own")
     return out
 
 
@@ -163,17 +170,27 @@ def _resume_args(a: dict, meta: dict, scene) -> dict:
         if k in prms and k in st["params"] and prms[k].parse(val) != st["params"][k]:
             validate.refuse(f"--set {k}", val, f"the resumed run's value {st['params'][k]!r} "
                             "(a resumed run keeps its parameters)", "differs from the checkpoint")
-    if a["rotations"] is not None and not (st["rotations"] and math.isclose(a["rotations"], st["rotations"])):
-        validate.refuse("rotations", a["rotations"], f"the resumed run's {st['rotations']}",
-                        "differs from the checkpoint")
-    if a["duration_s"] is not None and not math.isclose(a["duration_s"], st["duration_s"]):
-        validate.refuse("duration", a["duration_s"], f"the resumed run's {st['duration_s']} s",
-                        "differs from the checkpoint")
+    if a["extend"]:
+        if a["rotations"] is not None and not (st["rotations"] and a["rotations"] > st["rotations"] * (1 + 1e-9)):
+            validate.refuse("rotations", a["rotations"], f"more than the run's own {st['rotations']} "
+                            "(--extend lengthens a run)" if st["rotations"] else
+                            "--duration SECONDS (the run was not given in rotations)", "is not longer")
+        if a["duration_s"] is not None and not a["duration_s"] > st["duration_s"] * (1 + 1e-9):
+            validate.refuse("duration", f"{a['duration_s']:g} s", f"more than the run's own "
+                            f"{st['duration_s']:g} s (--extend lengthens a run)", "is not longer")
+    else:
+        if a["rotations"] is not None and not (st["rotations"] and math.isclose(a["rotations"], st["rotations"])):
+            validate.refuse("rotations", a["rotations"], f"the resumed run's {st['rotations']} (or --extend "
+                            "to lengthen it)", "differs from the checkpoint")
+        if a["duration_s"] is not None and not math.isclose(a["duration_s"], st["duration_s"]):
+            validate.refuse("duration", a["duration_s"], f"the resumed run's {st['duration_s']} s (or "
+                            "--extend to lengthen it)", "differs from the checkpoint")
     out = dict(a)
     defaults = {p.name: p.default for p in scene.PARAMS}
+    length = (dict(rotations=a["rotations"], duration_s=a["duration_s"]) if a["extend"]
+              else dict(rotations=None, duration_s=st["duration_s"]))
     out.update(overrides={k: v for k, v in st["params"].items() if k not in defaults or v != defaults[k]},
-               rotations=None,
-               duration_s=st["duration_s"], frames=st["frames"], movie=st["movie"], arch=st["arch"],
+               **length, frames=st["frames"], movie=st["movie"], arch=st["arch"],
                precision=st["precision"], seed=st["seed"], dt=st["dt"], unsafe=st["unsafe"],
                metrics_every_s=st["metrics_every_s"])
     if a["checkpoint_every_s"] is None:
@@ -276,7 +293,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
               arch: str = "cpu", precision: str = runtime.DEFAULT_PRECISION, seed: int = 0,
               dt: float | None = None, unsafe: bool = False, progress: bool = True,
               metrics_every_s: float | None = None, stop_when=None, log=print,
-              overwrite: bool = False, resume: bool = False,
+              overwrite: bool = False, resume: bool = False, extend: bool = False,
               checkpoint_every_s: float | None = None, threads: int | None = None) -> dict:
     """Run a scene; see the module docstring. `stop_when(row) -> bool` (optional) ends the run
     early after a metrics sample (e.g. once the entropy passes a threshold). `threads`: CPU
@@ -285,7 +302,7 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                          duration_s=duration_s, out_dir=out_dir, frames=frames, movie=movie,
                          live=live, arch=arch, precision=precision, seed=seed, dt=dt, unsafe=unsafe,
                          progress=progress, metrics_every_s=metrics_every_s, stop_when=stop_when,
-                         log=log, overwrite=overwrite, resume=resume,
+                         log=log, overwrite=overwrite, resume=resume, extend=extend,
                          checkpoint_every_s=checkpoint_every_s, threads=threads))
     ck = None
     scene = load_scene(a["scene_name"])
@@ -299,9 +316,9 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             done_before = json.loads((Path(a["out_dir"]) / "summary.json").read_text()).get("status")
         except (OSError, ValueError):
             done_before = None
-        if ck["meta"].get("status") == "completed" or done_before == "completed":
-            validate.refuse("--resume", a["out_dir"], "a run that was stopped before its end",
-                            "holds a completed run")
+        if (ck["meta"].get("status") == "completed" or done_before == "completed") and not a["extend"]:
+            validate.refuse("--resume", a["out_dir"], "a run that was stopped before its end (or "
+                            "--extend with a longer length)", "holds a completed run")
         a = _resume_args(a, ck["meta"], scene)
     params = resolve_params(scene, a["overrides"] or {})
     _early_rotation_check(scene, params, a["rotations"])
@@ -375,10 +392,20 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                             f"at most {MAX_CHUNK_STEPS} steps ({MAX_CHUNK_STEPS * sim.dt:.3g} s) between "
                             "samples: a shorter duration or metrics_every_s", "is too long")
         frame_every = max(1, n_steps // max(n_frames - 1, 1)) if n_frames > 1 else n_steps + 1
+        if ck is not None and a["extend"]:
+            st = ck["meta"]
+            if n_steps <= st["step"]:
+                validate.refuse("extend", f"{duration_s:g} s", f"more than the {st['time_s']:g} s the run "
+                                "has reached", "is not longer")
+            # the run's own cadence: the longer run samples and draws where the shorter one did
+            metric_every = int(st["metric_every"])
+            frame_every = int(st["frame_every"]) if st["frame_every"] <= st["n_steps"] else n_steps + 1
+            n_frames = n_steps // frame_every + 1 if frame_every <= n_steps else n_frames
         if ck is not None:
             st = ck["meta"]
-            if (st["n_steps"], st["metric_every"], st["frame_every"], st["particles"]) != \
-                    (n_steps, metric_every, frame_every, sim.n):
+            if (st["n_steps"] if not a["extend"] else n_steps, st["metric_every"], st["frame_every"]
+                    if not a["extend"] or st["frame_every"] <= st["n_steps"] else n_steps + 1,
+                    st["particles"]) != (n_steps, metric_every, frame_every, sim.n):
                 raise SSFInputError(f"--resume: the checkpoint's run ({st['particles']} grains, {st['n_steps']} "
                                     f"steps) does not match the rebuilt one ({sim.n} grains, {n_steps} steps); "
                                     "allowed: the same scene, parameters and code version")
@@ -388,7 +415,15 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
     if a["overwrite"]:
         clean_run_dir(out)      # the previous run goes only now that the new one is ready
-    writer = RunWriter(out, rows=ck["run_state"]["rows"] if ck else None)
+    rows = list(ck["run_state"]["rows"]) if ck else None
+    dropped_end_sample = False
+    if ck is not None and a["extend"]:
+        st = ck["meta"]
+        # a finished run sampled once more at its end, off the cadence: the longer run does not
+        dropped_end_sample = st["step"] == st["n_steps"] and st["n_steps"] % st["metric_every"] != 0
+        if dropped_end_sample and rows:
+            rows = rows[:-1]
+    writer = RunWriter(out, rows=rows)
     from .io.movie import FrameWriter
     frames_w = FrameWriter(out, movie=a["movie"] if n_frames > 0 else "none")
     from .analysis_run import RunAnalysis
@@ -420,8 +455,10 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                    checkpoint_every_s=ck_every or None,
                    results=dict(setup.results))
     if ck is not None:
-        summary["resumed"] = list(ck["run_state"].get("resumed", [])) + [
-            dict(from_step=int(ck["meta"]["step"]), from_time_s=ck["meta"]["time_s"])]
+        entry = dict(from_step=int(ck["meta"]["step"]), from_time_s=ck["meta"]["time_s"])
+        if a["extend"]:
+            entry.update(extended_from_duration_s=ck["meta"]["args"]["duration_s"], extended_to_duration_s=duration_s)
+        summary["resumed"] = list(ck["run_state"].get("resumed", [])) + [entry]
     writer.summary(summary)
     log(f"{scene.NAME}: {sim.n} grains, {sim.ng} geometry particles, dt = {sim.dt:.3g} s "
         f"({summary['dt_source']}; limit {sim.limits['dt_limit']:.3g} s), {n_steps} steps "
@@ -493,6 +530,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             restore(sim, ck["fields"], ck["host"])
             restoring = False
             analysis.profiles = list(ck["run_state"]["profiles"])
+            if dropped_end_sample and analysis.profiles:
+                analysis.profiles = analysis.profiles[:-1]
             n_done = int(ck["run_state"]["frames"])
             frames_w.frames = [frames_w.frames_dir / f"frame_{k:05d}.png" for k in range(n_done)]
             for f in frames_w.frames_dir.glob("frame_*.png"):

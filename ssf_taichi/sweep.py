@@ -11,7 +11,7 @@ Contract
       `key=value_..._seedS`.
   `run_sweep(scene, grid, fixed=None, seeds=1, rotations=None, duration_s=None, out_dir=None,
       scheduler=None, workers=None, frames=0, precision="f64", progress=True, log=print,
-      options=None, first_seed=0, priority=None) -> dict`
+      options=None, first_seed=0, priority=None, extend=False) -> dict`
       runs every RunSpec through `run.run_scene` into out_dir/runs/<name>/ (the usual outputs;
       `log.txt` with the run's log, `error.txt` with the traceback of a failed run), one Taichi
       CPU thread per run (run_scene(threads=1), and TI_CPU_MAX_NUM_THREADS=1 in the workers it
@@ -24,7 +24,10 @@ Contract
       or interrupted) and left a checkpoint.npz of the same parameters and seed goes on from it
       (`run_scene(resume=True)`; runs write a checkpoint every 300 s of wall time by default);
       any other run (failed, missing, or stale) is run afresh, an earlier folder moved aside to
-      `<name>.previous`. A failing
+      `<name>.previous`. With `extend=True` a run of the same parameters and seed that is shorter
+      than asked and left a checkpoint (finished or not) is taken on to the new length instead
+      (`run_scene(resume=True, extend=True)`), and one that ended early by its stop rule
+      (`stop_when`) counts as finished for any longer length. A failing
       run does not stop the others: its row says `failed` with the error.
       `options(params) -> dict` (optional, called in the driver with each run's typed parameters)
       gives extra run_scene arguments for that run: its own `rotations` / `duration_s`,
@@ -256,7 +259,18 @@ def row_from_folder(out) -> dict:
 
 # ---------------------------------------------------------------- the driver
 
-def _finished(folder: Path, spec: RunSpec, rotations, duration_s) -> dict | None:
+def _length_order(s: dict, rotations, duration_s) -> int | None:
+    """-1, 0, 1: the run of summary `s` is shorter than, as long as, longer than asked (None:
+    the length was not asked for or the run has none in that unit)."""
+    for have, want in ((s.get("duration_s"), duration_s), (s.get("rotations"), rotations)):
+        if want is not None:
+            if have is None:
+                return None
+            return 0 if math.isclose(have, want, rel_tol=1e-9) else (-1 if have < want else 1)
+    return None
+
+
+def _finished(folder: Path, spec: RunSpec, rotations, duration_s, extend: bool = False) -> dict | None:
     row = row_from_folder(folder)
     if row["status"] != "completed":
         return None
@@ -264,11 +278,26 @@ def _finished(folder: Path, spec: RunSpec, rotations, duration_s) -> dict | None
     if chk.get("seed") != spec.seed or not spec.same_parameters(chk.get("parameters")):
         return None
     s = json.loads((folder / "summary.json").read_text())
-    if duration_s is not None and not math.isclose(s.get("duration_s") or -1.0, duration_s, rel_tol=1e-9):
-        return None
-    if rotations is not None and not math.isclose(s.get("rotations") or -1.0, rotations, rel_tol=1e-9):
-        return None
-    return row
+    order = _length_order(s, rotations, duration_s)
+    if order == 0 or (rotations is None and duration_s is None):
+        return row
+    if extend and order == -1 and s.get("stopped_early"):   # its stop rule ended it: longer changes nothing
+        return row
+    return None
+
+
+def _extendable(folder: Path, spec: RunSpec, rotations, duration_s) -> bool:
+    """Whether the run in `folder` (same seed and parameters, finished or not) is shorter than
+    asked and left a checkpoint to go on from."""
+    if not (folder / "checkpoint.npz").is_file():
+        return False
+    row = row_from_folder(folder)
+    if row["status"] not in ("completed", "running", "interrupted"):
+        return False
+    chk = row.get("summary_check", {})
+    if chk.get("seed") != spec.seed or not spec.same_parameters(chk.get("parameters")):
+        return False
+    return _length_order(json.loads((folder / "summary.json").read_text()), rotations, duration_s) == -1
 
 
 def _resumable(folder: Path, spec: RunSpec) -> bool:
@@ -366,7 +395,7 @@ def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = N
 def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1, rotations: float | None = None,
               duration_s: float | None = None, out_dir=None, scheduler: str | None = None,
               workers: int | None = None, frames: int = 0, precision: str = "f64", progress: bool = True,
-              log=print, options=None, first_seed: int = 0, priority=None) -> dict:
+              log=print, options=None, first_seed: int = 0, priority=None, extend: bool = False) -> dict:
     if rotations is not None and duration_s is not None:
         raise SSFInputError("give either --rotations or --duration, not both")
     if workers is not None and workers < 1:
@@ -397,7 +426,7 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
             rot, dur = o.pop("rotations", None), o.pop("duration_s", None)
         extra[sp.name] = (rot, dur, o)
         folder = runs_dir / sp.name
-        prev = _finished(folder, sp, rot, dur)
+        prev = _finished(folder, sp, rot, dur, extend)
         if prev is not None:
             rows[sp.name] = _row(sp, prev, folder, skipped=True)
         else:
@@ -410,9 +439,16 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
     try:
         if todo:
             from distributed import as_completed
-            resume = {sp.name for sp in todo if _resumable(runs_dir / sp.name, sp)}
-            if resume:
-                log(f"  {len(resume)} runs go on from their checkpoints: {', '.join(sorted(resume))}")
+            longer = ({sp.name for sp in todo if _extendable(runs_dir / sp.name, sp, *extra[sp.name][:2])}
+                      if extend else set())
+            for name in longer:
+                extra[name][2]["extend"] = True
+            resume = longer | {sp.name for sp in todo if _resumable(runs_dir / sp.name, sp)}
+            if longer:
+                log(f"  {len(longer)} runs are extended to the new length: {', '.join(sorted(longer))}")
+            if resume - longer:
+                log(f"  {len(resume - longer)} runs go on from their checkpoints: "
+                    f"{', '.join(sorted(resume - longer))}")
             for sp in todo:
                 folder = runs_dir / sp.name
                 if folder.exists() and sp.name not in resume:   # failed or stale: keep it beside, start afresh

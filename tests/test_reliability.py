@@ -86,6 +86,7 @@ BAD_CLI = [
     (["--checkpoint-every", "nan"], "checkpoint_every = nan"),
     (["--set", "init_file=missing.csv"], "init_file = 'missing.csv' does not exist"),
     (["--set", "init_file=grains.dat"], "has an unsupported type"),
+    (["--extend", "--rotations", "2"], "--extend needs --resume DIR"),
 ]
 
 
@@ -275,6 +276,8 @@ BAD_API = [
     (dict(out_dir=5), "out = 5 is not allowed; allowed: a string"),
     (dict(live="yes"), "live = 'yes' is not allowed; allowed: true or false"),
     (dict(rotations=1.0, duration_s=1.0), "both given"),
+    (dict(extend=True, resume=True, out_dir="o"), "--extend needs --resume DIR and the new total length"),
+    (dict(extend=1, resume=True, out_dir="o", rotations=2.0), "extend = 1 is not allowed"),
 ]
 
 
@@ -456,6 +459,50 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
         np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
+def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_cache, monkeypatch):
+    """`--extend` takes a finished run on to a longer total length at its own cadence: the
+    outputs are those of a run started with the longer length (same sample times and frames,
+    values to round-off: the finished run's final guard check rebuilt its neighbour list where
+    the longer run did not), without the extra sample the short run took at its end."""
+    from ssf_taichi import checkpoint
+    from ssf_taichi.run import run_scene
+    from scenes import drum2d
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    over = dict(drum2d.SMOKE_TEST["set"], rpm="30")
+    dur = 0.0503
+    kw = dict(movie="gif", progress=False, log=lambda s: None, checkpoint_every_s=1e9)
+    out = tmp_path / "run"
+    short = run_scene("drum2d", over, duration_s=dur, out_dir=out, frames=4, **kw)
+    meta = checkpoint.load(out / "checkpoint.npz")["meta"]
+    assert meta["n_steps"] % meta["metric_every"] != 0      # the short run sampled once off the cadence
+    assert len(short["resumed"] if "resumed" in short else []) == 0
+    with pytest.raises(SSFInputError, match="holds a completed run"):
+        run_scene("drum2d", None, out_dir=out, resume=True, **kw)
+    with pytest.raises(SSFInputError, match=r"duration = '0.04 s' is not longer; allowed: more than the run's own 0.0503 s"):
+        run_scene("drum2d", None, duration_s=0.04, out_dir=out, resume=True, extend=True, **kw)
+    with pytest.raises(SSFInputError, match=r"--set rpm = '5' differs from the checkpoint"):
+        run_scene("drum2d", {"rpm": "5"}, duration_s=2 * dur, out_dir=out, resume=True, extend=True, **kw)
+    ext = run_scene("drum2d", None, rotations=2 * short["rotations"], out_dir=out, resume=True, extend=True, **kw)
+    ref = run_scene("drum2d", over, duration_s=2 * dur, out_dir=tmp_path / "ref", frames=7,
+                    metrics_every_s=meta["metric_every"] * short["dt_s"], **kw)
+    assert ext["status"] == "completed" and ext["steps"] == ref["steps"] == 2 * meta["n_steps"] + 1
+    assert ext["duration_s"] == pytest.approx(2 * dur, rel=1e-12)
+    assert ext["resumed"] == [dict(from_step=meta["n_steps"], from_time_s=meta["time_s"],
+                                   extended_from_duration_s=dur, extended_to_duration_s=ext["duration_s"])]
+    assert ext["frames_written"] == ref["frames_written"] == 7
+    read = lambda f: np.genfromtxt(f, delimiter=",", names=True)
+    a, b = read(out / "metrics.csv"), read(tmp_path / "ref" / "metrics.csv")
+    assert a.shape == b.shape and a.dtype.names == b.dtype.names
+    np.testing.assert_array_equal(a["time_s"], b["time_s"])
+    for col in ("entropy", "surface_angle_deg", "kinetic_energy_J"):
+        np.testing.assert_allclose(a[col], b[col], rtol=1e-9, err_msg=col)
+    fa = checkpoint.load(out / "checkpoint.npz")
+    fb = checkpoint.load(tmp_path / "ref" / "checkpoint.npz")
+    np.testing.assert_allclose(fa["fields"]["s.x"], fb["fields"]["s.x"], rtol=0, atol=1e-12)
+    assert fa["meta"]["args"]["duration_s"] == ext["duration_s"]      # a later --resume keeps the new length
+    assert (out / "movie.gif").stat().st_size > 0
+
+
 def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_cache, monkeypatch):
     """A sweep run stopped part-way (here a KeyboardInterrupt from its stop rule after 40
     samples, checkpoints at every sample) is continued by the next `run_sweep` from its
@@ -492,6 +539,42 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
     assert not (out / "runs" / "k=1_seed0.previous").exists()     # not moved aside and rerun
     assert (run / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
     assert "resuming from" in (run / "log.txt").read_text()
+
+
+def _stop_at_first_sample(params):
+    """Sweep options: the k = 2 run ends at its first metrics sample (its stop rule holds at once)."""
+    from ssf_taichi.sweep import HeldAbove
+    return dict(stop_when=HeldAbove("kinetic_energy_J", -1.0, rotations=None, seconds=0.0)) if params["k"] == 2 else {}
+
+
+def test_sweep_extend_takes_finished_runs_to_a_longer_length(tmp_path, ssf_cache, monkeypatch):
+    """`run_sweep(extend=True)` with a longer run length continues each finished run from its
+    final checkpoint (not afresh) and counts a run that its stop rule ended early as finished;
+    without `extend` the same call runs it again from the start."""
+    pytest.importorskip("distributed")
+    from ssf_taichi.sweep import run_sweep
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    scene = str(REPO / "tests" / "data" / "sweep_probe_scene.py")
+    out = tmp_path / "sw"
+    kw = dict(out_dir=out, workers=1, progress=False, log=lambda s: None, options=_stop_at_first_sample)
+    first = run_sweep(scene, {"k": ["1", "2"]}, duration_s=0.002, **kw)
+    assert [r["status"] for r in first["runs"]] == ["completed", "completed"]
+    s2 = json.loads((out / "runs" / "k=2_seed0" / "summary.json").read_text())
+    assert s2.get("stopped_early") is True
+    s1 = json.loads((out / "runs" / "k=1_seed0" / "summary.json").read_text())
+    logs = []
+    res = run_sweep(scene, {"k": ["1", "2"]}, duration_s=0.004, extend=True, **dict(kw, log=logs.append))
+    assert [r["status"] for r in res["runs"]] == ["completed", "completed"] and res["skipped"] == 1
+    assert any("1 runs are extended to the new length: k=1_seed0" in m for m in logs), logs
+    e1 = json.loads((out / "runs" / "k=1_seed0" / "summary.json").read_text())
+    assert e1["duration_s"] == 0.004 and e1["steps"] == int(round(0.004 / e1["dt_s"]))
+    assert e1["resumed"][-1]["from_step"] == s1["steps"] and e1["resumed"][-1]["extended_from_duration_s"] == 0.002
+    assert not (out / "runs" / "k=1_seed0.previous").exists()
+    assert json.loads((out / "runs" / "k=2_seed0" / "summary.json").read_text())["steps"] == s2["steps"]
+    # without extend, a longer length is a different run: started again, the old one kept aside
+    again = run_sweep(scene, {"k": ["1"]}, duration_s=0.006, **kw)
+    assert again["skipped"] == 0 and (out / "runs" / "k=1_seed0.previous").exists()
+    assert "resumed" not in json.loads((out / "runs" / "k=1_seed0" / "summary.json").read_text())
 
 
 def test_dem_time_estimate_follows_kernel_and_threads():
