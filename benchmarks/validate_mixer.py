@@ -3,7 +3,8 @@
 Runs the helix_mixer cases (default 1-6) for --rotations blade rotations each (the thesis ran
 12), one `python -m ssf_taichi scene helix_mixer --set case=K` process per case (--jobs at a
 time; --resume reuses finished runs and continues killed or interrupted ones from their
-checkpoints, so the 12-rotation runs can span several sessions), and prints per case: entropy after each rotation (Eq. 4.7,
+checkpoints, so the 12-rotation runs can span several sessions; with --extend a run shorter than
+--rotations, finished or not, goes on to it from its checkpoint), and prints per case: entropy after each rotation (Eq. 4.7,
 cubic cells of 2 d_p), mean speed of the bed and of the top region (mm/s), the tracers' dominant
 z period against the blade period, and the run time; then the thesis statements that the runs
 can check:
@@ -16,7 +17,7 @@ can check:
   - without wall friction the bed turns with the blade (--friction-study: case 1 with
     wall_friction=false; the bed's mean angular speed about the axis against the blade's).
 The 60-rotation run (entropy levels off at ~0.87 after 30-40 rotations) is
-`--cases 1 --rotations 60`.
+`--cases 1 --rotations 60` (or, after case 1's 12, `--cases 1 --rotations 60 --resume --extend`).
 
     python benchmarks/validate_mixer.py --cases 1 --rotations 2          # ~40 min on 2 cores
     python benchmarks/validate_mixer.py --rotations 12 --jobs 2          # the thesis' length
@@ -39,12 +40,22 @@ def run_case(case, a, out: Path, extra=()):
     tag = f"case{case}" + ("".join("_" + e.replace("=", "-") for e in extra))
     d = out / tag
     summ = d / "summary.json"
-    if a.resume and summ.exists() and json.loads(summ.read_text()).get("status") == "completed":
-        return tag, json.loads(summ.read_text())
-    prev = json.loads(summ.read_text()).get("status") if summ.exists() else None
-    if a.resume and prev in ("running", "interrupted") and (d / "checkpoint.npz").exists():
-        # killed (status still 'running') or interrupted: go on from its checkpoint
+    s = json.loads(summ.read_text()) if summ.exists() else {}
+    prev, planned = s.get("status"), s.get("rotations")
+    shorter = planned is not None and planned < a.rotations * (1 - 1e-9)
+    longer_ok = a.extend and shorter and (d / "checkpoint.npz").exists()
+    if a.resume and prev == "completed" and not longer_ok:
+        if shorter:
+            print(f"case {case}: reused as it is, {planned:g} of the {a.rotations:g} rotations asked "
+                  + ("(--extend goes on from its checkpoint)" if (d / "checkpoint.npz").exists()
+                     else "(no checkpoint: run it again without --resume)"), flush=True)
+        return tag, s
+    if a.resume and (longer_ok or prev in ("running", "interrupted")) and (d / "checkpoint.npz").exists():
+        # killed (status still 'running'), interrupted, or finished shorter (--extend): go on
+        # from its checkpoint
         cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--resume", str(d), "--no-progress"]
+        if longer_ok:
+            cmd += ["--extend", "--rotations", str(a.rotations)]
     else:
         cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--set", f"case={case}",
                "--rotations", str(a.rotations), "--out", str(d), "--overwrite", "--no-progress",
@@ -180,6 +191,8 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", default="outputs/validate_mixer")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--extend", action="store_true",
+                    help="with --resume: take runs shorter than --rotations on to it from their checkpoints")
     ap.add_argument("--compare", action="store_true",
                     help="only print the 5-vs-1 rpm speed ratios over the same rotations (no runs)")
     ap.add_argument("--plot", metavar="PNG", help="only plot the entropy of every case folder against "
