@@ -403,9 +403,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             n_frames = n_steps // frame_every + 1 if frame_every <= n_steps else n_frames
         if ck is not None:
             st = ck["meta"]
-            if (st["n_steps"] if not a["extend"] else n_steps, st["metric_every"], st["frame_every"]
-                    if not a["extend"] or st["frame_every"] <= st["n_steps"] else n_steps + 1,
-                    st["particles"]) != (n_steps, metric_every, frame_every, sim.n):
+            own = (n_steps, metric_every, frame_every) if a["extend"] else \
+                (st["n_steps"], st["metric_every"], st["frame_every"])   # extended: pinned above
+            if own + (st["particles"],) != (n_steps, metric_every, frame_every, sim.n):
                 raise SSFInputError(f"--resume: the checkpoint's run ({st['particles']} grains, {st['n_steps']} "
                                     f"steps) does not match the rebuilt one ({sim.n} grains, {n_steps} steps); "
                                     "allowed: the same scene, parameters and code version")
