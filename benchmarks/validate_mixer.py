@@ -92,9 +92,10 @@ def bed_turning(d: Path):
 RPM_WINDOW_FROM = 0.25
 
 
-def window_speeds(d: Path, r0: float, r1: float):
+def window_speeds(d: Path, r0: float, r1: float, top_m: float | None = None):
     """PEPT mean speeds (mm/s: bed, top region, interior) of run folder d between blade
-    rotations r0 and r1, from its stored trajectory; None without one."""
+    rotations r0 and r1, from its stored trajectory (top region: the run's thickness, or
+    `top_m`); None without one."""
     from ssf_taichi.analysis import pept
     from ssf_taichi.trajectory import Trajectory
     f = trajectory_file(d)
@@ -105,8 +106,8 @@ def window_speeds(d: Path, r0: float, r1: float):
         meta = tr.meta or {}
         omega = meta["omega_rad_s"]
         period = 2 * np.pi / abs(omega)
-        an = pept.analyse_blocks(tr, omega, meta.get("tracers", [0]), meta.get("top_thickness_m", 0.02),
-                                 t_range=(r0 * period, r1 * period))
+        top = meta.get("top_thickness_m", 0.02) if top_m is None else top_m
+        an = pept.analyse_blocks(tr, omega, meta.get("tracers", [0]), top, t_range=(r0 * period, r1 * period))
         return an["summary"]
     finally:
         tr.close()
@@ -125,10 +126,16 @@ def stored_rotations(d: Path):
         tr.close()
 
 
-def rpm_ratios(out: Path) -> dict:
+#: top-region thicknesses (m) of the --compare read-out: is the 5 / 1 rpm ratio of the top
+#: region a matter of how thick the region is taken?
+TOP_STUDY_M = (0.005, 0.01, 0.02, 0.04)
+
+
+def rpm_ratios(out: Path, top_study=TOP_STUDY_M) -> dict:
     """Top-region and interior mean speeds of case 1 (5 rpm) over case 2 (1 rpm), both over
     the same blade rotations (RPM_WINDOW_FROM to the end of the shorter stored trajectory),
-    from the run folders on disk (finished or not)."""
+    from the run folders on disk (finished or not); and the displacement-speed ratios for each
+    top-region thickness of `top_study`."""
     from ssf_taichi.errors import SSFInputError
     try:
         spans = [stored_rotations(out / c) for c in ("case1", "case2")]
@@ -148,6 +155,16 @@ def rpm_ratios(out: Path) -> dict:
         res[f"top_{tag}speed_ratio_5_over_1_rpm_same_rotations"] = fast[ks[1]] / slow[ks[1]]
         res[f"interior_{tag}speed_ratio_5_over_1_rpm_same_rotations"] = fast[ks[2]] / slow[ks[2]]
         res[f"{tag}speeds_mm_s_same_rotations"] = {"case1": [fast[k] for k in ks], "case2": [slow[k] for k in ks]}
+    k = "mean_displacement_speed"
+    study = {}
+    for th in top_study:
+        f, s = (window_speeds(out / c, RPM_WINDOW_FROM, r1, th) for c in ("case1", "case2"))
+        if f.get(f"{k}_top_mm_s") and s.get(f"{k}_top_mm_s"):
+            study[f"{th * 1000:g} mm"] = dict(top_5_over_1=f[f"{k}_top_mm_s"] / s[f"{k}_top_mm_s"],
+                                              case1_top_mm_s=f[f"{k}_top_mm_s"], case2_top_mm_s=s[f"{k}_top_mm_s"],
+                                              interior_5_over_1=f[f"{k}_interior_mm_s"] / s[f"{k}_interior_mm_s"])
+    if study:
+        res["displacement_ratios_by_top_thickness"] = study
     return res
 
 
