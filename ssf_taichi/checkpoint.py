@@ -233,6 +233,18 @@ def save(path, sim, run_state: dict, meta: dict) -> Path:
     return path
 
 
+def read_progress(path) -> dict | None:
+    """(step, time_s, wall_time_s) of a checkpoint, read without its fields (None where the
+    file is missing or unreadable): for `status` on runs whose summary predates those figures."""
+    try:
+        with np.load(Path(path), allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            run_state = _unpack(z["run_state"])
+        return dict(step=meta["step"], time_s=meta["time_s"], wall_time_s=float(run_state["t_wall"]))
+    except Exception:  # noqa: BLE001 - a status read never fails on a bad checkpoint
+        return None
+
+
 def load(path) -> dict:
     path = Path(path)
     allowed = "a checkpoint.npz written by a run with --checkpoint-every"

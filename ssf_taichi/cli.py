@@ -84,6 +84,15 @@ exit status:
   2    bad input (checked for every combination before any run starts)
   3    one run or more failed (the others completed; sweep.csv names each error)
   130  interrupted (finished runs are kept)""",
+    "status": """examples:
+  python -m ssf_taichi status outputs/drum2d-default
+  python -m ssf_taichi status outputs/validate_drum3d      # every run folder below, with an ETA
+reads summary.json and metrics.csv only: safe on runs under way, and on killed ones (they still
+say running; their checkpoint's age tells).
+
+exit status:
+  0    done
+  2    bad input (no run folder there)""",
 }
 
 
@@ -225,6 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
                          "different rpm over the same rotations); default output folder then "
                          "RUN_DIR/pept_rotations_FROM-TO")
     pp.add_argument("--top", type=_float, help="top-region thickness in mm (default: the run's)")
+    st = sub.add_parser("status", help="where runs stand: simulated time or rotations reached, DEM time, "
+                                       "rate and ETA, checkpoint age",
+                        description="Reads the summary.json (and metrics.csv) of a run folder, of a sweep "
+                                    "folder's runs, or of every run folder up to three levels below each PATH.")
+    st.add_argument("paths", nargs="+", metavar="PATH", help="run folder, sweep folder, or a folder of them")
+    st.add_argument("--json", action="store_true", help="print the rows as JSON")
     _add_sweep_parser(sub)
     _finish_parsers(ap, sub)
     return ap
@@ -297,6 +312,15 @@ def _main(argv) -> int:
                   f"tracer z period {g(res['tracer_z_period_s'])} s (below 4 blade periods: "
                   f"{g(res.get('tracer_z_fast_period_s'))} s), blade period {g(res['blade_period_s'])} s -> "
                   f"{Path(out) / 'pept.json'}")
+            return 0
+        if args.command == "status":
+            from .status import folder_status, format_rows
+            rows = {p: folder_status(p) for p in args.paths}
+            if args.json:
+                import json
+                print(json.dumps([r for v in rows.values() for r in v], indent=1))
+            else:
+                print("\n".join(format_rows(v, p) for p, v in rows.items()))
             return 0
         if args.command == "verify":
             from .verify import run_verify

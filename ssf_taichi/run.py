@@ -455,7 +455,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                    checkpoint_every_s=ck_every or None,
                    results=dict(setup.results))
     if ck is not None:
-        entry = dict(from_step=int(ck["meta"]["step"]), from_time_s=ck["meta"]["time_s"])
+        entry = dict(from_step=int(ck["meta"]["step"]), from_time_s=ck["meta"]["time_s"],
+                     from_wall_time_s=float(ck["run_state"]["t_wall"]))
         if a["extend"]:
             entry.update(extended_from_duration_s=ck["meta"]["args"]["duration_s"], extended_to_duration_s=duration_s)
         summary["resumed"] = list(ck["run_state"].get("resumed", [])) + [entry]

@@ -488,6 +488,7 @@ def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_
     assert ext["status"] == "completed" and ext["steps"] == ref["steps"] == 2 * meta["n_steps"] + 1
     assert ext["duration_s"] == pytest.approx(2 * dur, rel=1e-12)
     assert ext["resumed"] == [dict(from_step=meta["n_steps"], from_time_s=meta["time_s"],
+                                   from_wall_time_s=short["wall_time_s"],
                                    extended_from_duration_s=dur, extended_to_duration_s=ext["duration_s"])]
     assert ext["frames_written"] == ref["frames_written"] == 7
     read = lambda f: np.genfromtxt(f, delimiter=",", names=True)
