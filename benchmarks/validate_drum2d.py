@@ -129,7 +129,7 @@ def budget_of(study: str, thesis, a) -> float:
         return a.probe_rotations
     if study == "large":
         return a.large_rotations
-    return a.max_rotations or (2 * thesis + 1)
+    return max(a.max_rotations or (2 * thesis + 1), a.budget_at_least or 0.0)
 
 
 def run_all(a, out: Path):
@@ -270,6 +270,9 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0, help="first seed")
     ap.add_argument("--max-rotations", type=float, default=None,
                     help="rotation budget per run (default 2 x thesis value + 1)")
+    ap.add_argument("--budget-at-least", type=float, default=None, metavar="R",
+                    help="raise every run's rotation budget to at least R (with --extend: the runs that "
+                         "ended unmixed go on from their checkpoints)")
     ap.add_argument("--extend", action="store_true",
                     help="with a larger budget: continue the runs that ended unmixed at the old one "
                          "from their checkpoints (runs that mixed count as finished)")

@@ -26,8 +26,8 @@ Contract
       any other run (failed, missing, or stale) is run afresh, an earlier folder moved aside to
       `<name>.previous`. With `extend=True` a run of the same parameters and seed that is shorter
       than asked and left a checkpoint (finished or not) is taken on to the new length instead
-      (`run_scene(resume=True, extend=True)`), and one that ended early by its stop rule
-      (`stop_when`) counts as finished for any longer length. A failing
+      (`run_scene(resume=True, extend=True)`), and one that its stop rule (`stop_when`) ended
+      before the asked length counts as finished, whatever length it was planned for. A failing
       run does not stop the others: its row says `failed` with the error.
       `options(params) -> dict` (optional, called in the driver with each run's typed parameters)
       gives extra run_scene arguments for that run: its own `rotations` / `duration_s`,
@@ -281,9 +281,16 @@ def _finished(folder: Path, spec: RunSpec, rotations, duration_s, extend: bool =
     order = _length_order(s, rotations, duration_s)
     if order == 0 or (rotations is None and duration_s is None):
         return row
-    if extend and order == -1 and s.get("stopped_early"):   # its stop rule ended it: longer changes nothing
-        return row
+    if extend and s.get("stopped_early") and _length_order(_reached(s), rotations, duration_s) in (-1, 0):
+        return row   # its stop rule ended it inside the asked length: the same run, whatever its own length
     return None
+
+
+def _reached(s: dict) -> dict:
+    """The length a finished run reached (duration and rotations), as _length_order reads it."""
+    t = s.get("simulated_time_s")
+    rot = s["rotations"] * t / s["duration_s"] if (s.get("rotations") and s.get("duration_s") and t is not None) else None
+    return dict(duration_s=t, rotations=rot)
 
 
 def _extendable(folder: Path, spec: RunSpec, rotations, duration_s) -> bool:

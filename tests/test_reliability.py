@@ -572,6 +572,9 @@ def test_sweep_extend_takes_finished_runs_to_a_longer_length(tmp_path, ssf_cache
     assert e1["resumed"][-1]["from_step"] == s1["steps"] and e1["resumed"][-1]["extended_from_duration_s"] == 0.002
     assert not (out / "runs" / "k=1_seed0.previous").exists()
     assert json.loads((out / "runs" / "k=2_seed0" / "summary.json").read_text())["steps"] == s2["steps"]
+    # planned longer than now asked, but its stop rule ended it inside the asked length: finished
+    shorter = run_sweep(scene, {"k": ["2"]}, duration_s=0.003, extend=True, **kw)
+    assert shorter["skipped"] == 1 and not (out / "runs" / "k=2_seed0.previous").exists()
     # without extend, a longer length is a different run: started again, the old one kept aside
     again = run_sweep(scene, {"k": ["1"]}, duration_s=0.006, **kw)
     assert again["skipped"] == 0 and (out / "runs" / "k=1_seed0.previous").exists()
