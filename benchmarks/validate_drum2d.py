@@ -77,7 +77,10 @@ def run_row(d: Path) -> dict | None:
     return dict(mixing=rs.get("mixing_time_rotations"), angle=rs.get("surface_angle_deg"),
                 angle_sd=rs.get("surface_angle_sd_deg"), froude=rs.get("froude"), n=s["particles"], rpm=rpm,
                 av=rs.get("top_area_volume_ratio_per_m"), visc=rs.get("viscous_share_mean"),
-                rotations=s["simulated_time_s"] * rpm / 60, run_s=s.get("total_time_s") or 0.0,
+                # total_time_s adds up over resumes only for runs finished since it did; the DEM
+                # time always did, so it bounds the older resumed runs' time from below
+                rotations=s["simulated_time_s"] * rpm / 60,
+                run_s=max(s.get("total_time_s") or 0.0, s.get("wall_time_s") or 0.0),
                 final_entropy=rs.get("final_entropy"), seed=s["seed"])
 
 

@@ -493,12 +493,16 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         return act
 
     t_wall = float(ck["run_state"]["t_wall"]) if ck else 0.0
+    # the whole run's time across resumes (a checkpoint from before this was kept: its DEM
+    # time stands in for the time before it)
+    t_total0 = float(ck["run_state"].get("t_total", t_wall)) if ck else 0.0
     resumed_list = summary.get("resumed", [])
 
     def write_checkpoint(status="running"):
         from . import checkpoint
         run_state = dict(rows=writer.rows, frames=frames_w.n_frames, profiles=analysis.profiles,
-                         t_wall=t_wall, resumed=resumed_list,
+                         t_wall=t_wall, t_total=t_total0 + time.perf_counter() - t_start,
+                         resumed=resumed_list,
                          stopped_early=bool(summary.get("stopped_early")))
         meta = dict(status=status, step=sim.step_count, time_s=sim.t, n_steps=n_steps,
                     metric_every=metric_every, frame_every=frame_every, particles=sim.n,
@@ -599,7 +603,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         if viewer is not None:
             viewer.close()
         summary.update(steps=sim.step_count, wall_time_s=t_wall, compile_time_s=compile_s,
-                       total_time_s=time.perf_counter() - t_start,
+                       total_time_s=t_total0 + time.perf_counter() - t_start,
                        particle_steps_per_s=(sim.step_count * sim.n / t_wall) if t_wall > 0 else None,
                        geometry_particle_steps_per_s=(sim.step_count * sim.ng / t_wall) if t_wall > 0 else None,
                        steps_per_s=(sim.step_count / t_wall) if t_wall > 0 else None,

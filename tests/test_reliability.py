@@ -491,6 +491,8 @@ def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_
                                    from_wall_time_s=short["wall_time_s"],
                                    extended_from_duration_s=dur, extended_to_duration_s=ext["duration_s"])]
     assert ext["frames_written"] == ref["frames_written"] == 7
+    # times add up over the resume: this segment's DEM time on top of the first run's total
+    assert ext["total_time_s"] >= short["total_time_s"] + (ext["wall_time_s"] - short["wall_time_s"])
     read = lambda f: np.genfromtxt(f, delimiter=",", names=True)
     a, b = read(out / "metrics.csv"), read(tmp_path / "ref" / "metrics.csv")
     assert a.shape == b.shape and a.dtype.names == b.dtype.names
