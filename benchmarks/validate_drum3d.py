@@ -61,25 +61,26 @@ def _metrics_rotations(path: Path) -> list:
 
 
 def interim_dispersion(run: Path):
-    """(D in m^2/rev, rotations, rotations to S = 0.9 by Eq. 3.10) fitted as at the end of a
-    run (analysis_run: every axial profile after 0.05 rotation) to the profiles in the checkpoint
-    of a run under way; (None, None, None) without a checkpoint or profiles."""
+    """(D in m^2/rev, rotations, rotations to S = 0.9 by Eq. 3.10, {whole rotation: D of its
+    profile alone}) fitted as at the end of a run (analysis_run: the joint D over every axial
+    profile after 0.05 rotation) to the profiles in the checkpoint of a run under way;
+    (None, None, None, {}) without a checkpoint or profiles."""
     import numpy as np
     from ssf_taichi import checkpoint
-    from ssf_taichi.analysis.axial import MIXED_ENTROPY, fit_dispersion, rotations_to_mixed
+    from ssf_taichi.analysis.axial import MIXED_ENTROPY, dispersion_by_rotation, fit_dispersion, rotations_to_mixed
     f = run / checkpoint.FILE_NAME
     if not f.is_file():
-        return None, None, None
+        return None, None, None, {}
     prof = [(n, np.asarray(c), np.asarray(C)) for n, c, C in checkpoint.load(f)["run_state"].get("profiles", [])]
     use = [(n, c, C) for n, c, C in prof if n > 0.05]
     if not use:
-        return None, None, None
+        return None, None, None, {}
     width = float(use[0][1][1] - use[0][1][0])
     L = width * len(use[0][1])          # slice centres from the middle, n slices over the drum
     D = fit_dispersion([c + L / 2 for _, c, _ in use], [C for _, _, C in use], [n for n, _, _ in use], L,
                        slice_width_m=width)
     n_mix = float(rotations_to_mixed(D, L, MIXED_ENTROPY, len(use[0][1]))) if D > 0 else None
-    return float(D), float(use[-1][0]), n_mix
+    return float(D), float(use[-1][0]), n_mix, dispersion_by_rotation(prof, L, width)
 
 
 def report(a, out: Path):
@@ -100,11 +101,13 @@ def report(a, out: Path):
             rot = max([rot] + _metrics_rotations(runs[0] / "metrics.csv"))
         D = rs.get("dispersion_m2_per_rev")
         n = rs.get("rotations_to_axial_mixed")
+        by_rot = {int(k): v for k, v in (rs.get("dispersion_by_rotation_m2_per_rev") or {}).items()}
         interim = None
         if s.get("status") != "completed" and D is None and fixed["colouring"] == "halves":
-            D, interim, n = interim_dispersion(runs[0])   # so far, from the checkpoint's profiles
+            D, interim, n, by_rot = interim_dispersion(runs[0])   # so far, from the checkpoint's profiles
         th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
         row = dict(case=name, status=s.get("status"), rotations=rot, D=D, D_interim_rotations=interim, N=n,
+                   D_by_rotation=by_rot,
                    radial_entropy=rs.get("final_entropy"),
                    mixing_rotations=rs.get("mixing_time_rotations"),
                    run_h=(s.get("total_time_s") or s.get("checkpoint", {}).get("wall_time_s") or 0) / 3600)
@@ -114,6 +117,9 @@ def report(a, out: Path):
         print(f"{name:<14} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
               f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')}"
               + (f"; D so far, from the profiles of {interim:.2f} rotations)" if interim else ")"))
+        if by_rot:   # the thesis' read-out: one profile, one fit (after 5: 3.9e-5 sim / 7.1e-5 exp, no baffles)
+            print(f"{'':<14} D from each whole rotation's profile alone: "
+                  + ", ".join(f"{k}: {v:.2e}" for k, v in by_rot.items()))
     (out / "table.json").parent.mkdir(parents=True, exist_ok=True)
     (out / "table.json").write_text(json.dumps(rows, indent=2, default=float))
 

@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from .analysis import (axial_profile, entropy_3d_slices, entropy_of_mixing, fit_dispersion,
-                       mixing_time, rotations_to_mixed, surface_angle)
+from .analysis import (axial_profile, dispersion_by_rotation, entropy_3d_slices, entropy_of_mixing,
+                       fit_dispersion, mixing_time, rotations_to_mixed, surface_angle)
 from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import GEOMETRY_RGB, decorate, pad_view, render, scalar_colors, tag_colors, view_label
@@ -216,6 +216,9 @@ class RunAnalysis:
                 D = fit_dispersion([c + L / 2 for _, c, _ in use], [C for _, _, C in use],
                                    [n for n, _, _ in use], L, slice_width_m=L / ax["n_slices"])
                 res["dispersion_m2_per_rev"] = float(D)
+                # one fit per whole rotation, the thesis' read-out (after 5 and after 7)
+                res["dispersion_by_rotation_m2_per_rev"] = {
+                    str(k): float(v) for k, v in dispersion_by_rotation(self.profiles, L, L / ax["n_slices"]).items()}
                 res["rotations_to_axial_mixed"] = (float(rotations_to_mixed(D, L, MIXED_ENTROPY, ax["n_slices"]))
                                                    if D > 0 else None)
             else:

@@ -265,6 +265,23 @@ def test_fit_dispersion_recovers_D(D):
     assert joint == pytest.approx(D, rel=0.05)
 
 
+def test_dispersion_by_rotation_fits_each_whole_rotation_alone():
+    """One D per whole rotation from that rotation's profile only (the thesis' read-out), with
+    profiles that follow a different D at each rotation: a joint fit would give one value."""
+    from ssf_taichi.analysis import dispersion_by_rotation
+    n_sl = 10
+    s = (np.arange(n_sl) + 0.5) * L / n_sl
+    truth = {1: 2e-5, 2: 4e-5, 3: 6e-5}
+    profiles = [(0.5, s - L / 2, hogg_profile(s, 0.5, 9e-5, L))]          # not a whole rotation
+    for k, D in truth.items():
+        profiles += [(k + 5e-6, s - L / 2, hogg_profile(s, k + 5e-6, D, L)),   # a sample a few steps off
+                     (k + 0.05, s - L / 2, hogg_profile(s, k + 0.05, 9e-5, L))]
+    got = dispersion_by_rotation(profiles, L)
+    assert list(got) == [1, 2, 3]
+    for k, D in truth.items():
+        assert got[k] == pytest.approx(D, rel=1e-6), k
+
+
 def test_fit_dispersion_exact_and_from_particles():
     s = (np.arange(10) + 0.5) * 0.02
     assert fit_dispersion(s, hogg_profile(s, 5.0, 4e-5, L), 5.0, L) == pytest.approx(4e-5, rel=1e-6)

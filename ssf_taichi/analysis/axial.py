@@ -41,6 +41,7 @@ __all__ = [
     "axial_profile",
     "hogg_profile",
     "fit_dispersion",
+    "dispersion_by_rotation",
     "axial_entropy",
     "rotations_to_mixed",
     "DEFAULT_N_SLICES",
@@ -247,6 +248,26 @@ def fit_dispersion(centres_from_end, C, N_rot, length_m, n_terms=9, colour1_half
                         x_scale=[max(u0, 1e-6)], xtol=1e-12, ftol=1e-12, gtol=1e-12)
     u = float(sol.x[0]) if 2.0 * sol.cost <= min(cost) else u0
     return u * L**2 / n_ref
+
+
+def dispersion_by_rotation(profiles, length_m, slice_width_m=None, tol=1e-3) -> dict:
+    """D (m^2/rev) fitted to the single profile at each whole rotation, as the thesis reads it
+    (one fit after 5 and one after 7 rotations, Table 3.I), where the joint fit of
+    :func:`fit_dispersion` weighs every profile of the run at once.
+
+    ``profiles``: (N_rot, slice centres in drum-centred coordinates (m), C) in the order taken
+    (as ``RunAnalysis.profiles``); a profile counts for rotation k >= 1 when its N_rot is within
+    ``tol`` rotations of k (sample times are whole steps, a few 1e-6 rotation off), the first
+    such one. Returns {k: D_k} (int keys, ascending); rotations without such a profile are left
+    out.
+    """
+    L = _check_length(length_m)
+    out = {}
+    for n, c, C in profiles:
+        k = int(round(float(n)))
+        if k >= 1 and abs(float(n) - k) <= tol and k not in out:
+            out[k] = fit_dispersion(np.asarray(c, float) + L / 2, C, float(n), L, slice_width_m=slice_width_m)
+    return dict(sorted(out.items()))
 
 
 def axial_entropy(C, weights=None) -> float:
