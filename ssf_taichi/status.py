@@ -129,10 +129,12 @@ def format_rows(rows: list, root=None) -> str:
         name = r["run"]
         if root is not None and Path(name) != root:
             name = str(Path(name).relative_to(root))
+        def num(v, spec):
+            return "-" if v is None else format(v, spec)
         if r["rotations_planned"]:
-            where = f"{r['rotations_done']:.2f} / {r['rotations_planned']:.3g} rotations"
+            where = f"{num(r['rotations_done'], '.2f')} / {r['rotations_planned']:.3g} rotations"
         else:
-            where = f"{r['simulated_s'] or 0:.4g} / {r['planned_s']:.4g} s"
+            where = f"{num(r['simulated_s'], '.4g')} / {num(r['planned_s'], '.4g')} s"
         if r["stopped_early"]:
             where += " (its stop rule ended it)"
         rate = "-" if not r["rate"] else f"{r['rate'] * 3600:.3g} s simulated per wall hour"

@@ -59,6 +59,12 @@ def test_completed_and_failed_runs(tmp_path):
     assert run_status(e)["fraction"] == 1.0 and run_status(e)["rotations_done"] == pytest.approx(1.5)
     fl = _run(tmp_path / "f", "failed", rows=(0.0,), error="a particle left the domain")
     assert run_status(fl)["error"] == "a particle left the domain"
+    # a summary written before the run's length was known (refused at build): no crash
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "summary.json").write_text(json.dumps(dict(scene="box", status="failed", error="x")))
+    from ssf_taichi.status import format_rows
+    assert "box failed: x, 0 / - s, DEM -" in format_rows([run_status(bare)])
 
 
 def test_status_of_a_folder_of_sweeps_and_the_cli(tmp_path, capsys):
