@@ -86,7 +86,8 @@ def run_row(d: Path) -> dict | None:
 
 def collect(out: Path, study: str, key: str, value) -> list:
     runs = sorted((out / study / "runs").glob(f"{key}={value}_seed*"))
-    rows = [run_row(d) for d in runs if not d.name.endswith(".previous")]
+    from ssf_taichi.sweep import set_aside
+    rows = [run_row(d) for d in runs if not set_aside(d.name)]
     return [r for r in rows if r is not None]
 
 
@@ -274,8 +275,9 @@ def main(argv=None):
     ap.add_argument("--max-rotations", type=float, default=None,
                     help="rotation budget per run (default 2 x thesis value + 1)")
     ap.add_argument("--budget-at-least", type=float, default=None, metavar="R",
-                    help="raise every run's rotation budget to at least R (with --extend: the runs that "
-                         "ended unmixed go on from their checkpoints)")
+                    help="raise the rotation budget of every Table 2.II, rpm and friction run to at least R "
+                         "(not the D 1.0 m runs: --large-rotations); with --extend the runs that ended "
+                         "unmixed go on from their checkpoints")
     ap.add_argument("--extend", action="store_true",
                     help="with a larger budget: continue the runs that ended unmixed at the old one "
                          "from their checkpoints (runs that mixed count as finished)")

@@ -44,7 +44,9 @@ def run(a, out: Path):
                          fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"]},
                          seeds=1, rotations=a.rotations, out_dir=out / name, frames=a.frames,
                          progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
-                         options=lambda p: dict(checkpoint_every_s=300.0),
+                         # samples every 0.05 rotation, so that every whole rotation has its
+                         # profile (the thesis fits the profiles after 5 and after 7 rotations)
+                         options=lambda p: dict(checkpoint_every_s=300.0, metrics_every_s=60.0 / a.rpm / 20),
                          priority=lambda p, seed, rank=rank: -rank, extend=a.extend))
     for e in run_sweeps(jobs, workers=a.workers):
         print("error:", e)
@@ -90,7 +92,8 @@ def report(a, out: Path):
     for name in a.cases:
         fixed, d_th, n_th = CASES[name]
         runs = sorted((out / name / "runs").glob("baffles=*_seed*"))
-        runs = [r for r in runs if not r.name.endswith(".previous")]
+        from ssf_taichi.sweep import set_aside
+        runs = [r for r in runs if not set_aside(r.name)]
         if not runs:
             print(f"{name:<14} (not run)")
             continue

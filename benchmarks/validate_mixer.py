@@ -159,7 +159,7 @@ def rpm_ratios(out: Path, top_study=TOP_STUDY_M) -> dict:
     study = {}
     for th in top_study:
         f, s = (window_speeds(out / c, RPM_WINDOW_FROM, r1, th) for c in ("case1", "case2"))
-        if f.get(f"{k}_top_mm_s") and s.get(f"{k}_top_mm_s"):
+        if all(x.get(f"{k}_{r}_mm_s") for x in (f, s) for r in ("top", "interior")):
             study[f"{th * 1000:g} mm"] = dict(top_5_over_1=f[f"{k}_top_mm_s"] / s[f"{k}_top_mm_s"],
                                               case1_top_mm_s=f[f"{k}_top_mm_s"], case2_top_mm_s=s[f"{k}_top_mm_s"],
                                               interior_5_over_1=f[f"{k}_interior_mm_s"] / s[f"{k}_interior_mm_s"])
@@ -215,6 +215,8 @@ def main(argv=None):
     ap.add_argument("--plot", metavar="PNG", help="only plot the entropy of every case folder against "
                     "blade rotations (no runs)")
     a = ap.parse_args(argv)
+    if a.extend and not a.resume:
+        ap.error("--extend goes on from the runs' checkpoints: give it with --resume")
     out = Path(a.out)
     if a.plot:
         print(plot_entropy(out, Path(a.plot)))

@@ -87,7 +87,8 @@ exit status:
     "status": """examples:
   python -m ssf_taichi status outputs/drum2d-default
   python -m ssf_taichi status outputs/validate_drum3d      # every run folder below, with an ETA
-reads summary.json and metrics.csv only: safe on runs under way, and on killed ones (they still
+reads summary.json and metrics.csv (and, for summaries from before they carried it, the
+checkpoint's progress) and writes nothing: safe on runs under way, and on killed ones (they still
 say running; their checkpoint's age tells).
 
 exit status:

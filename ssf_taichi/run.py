@@ -22,11 +22,13 @@ complete state goes to checkpoint.npz (checkpoint.py); `resume=True` continues t
 dt, precision, frames; overrides or a run length given with it must agree), appending to the
 same metrics.csv, frames and summary.json, so that the outputs equal those of an uninterrupted
 run; a checkpoint that cannot be restored (another code version) is refused naming --resume,
-and the folder is left resumable as it was. `extend=True` with `resume` continues a run, finished
-or not, to a longer length (`rotations` or `duration_s`, the new total, longer than the run's
-own): the metrics and frame cadence stay the run's, so the outputs equal those of a run started
-with the longer length (the extra sample a finished run took at its end, off the cadence, is
-dropped). Returns the summary dict.
+and the folder is left resumable as it was. Every resume keeps the run's own metrics and frame
+cadence (steps between samples, from the checkpoint). `extend=True` with `resume` continues a
+run, finished or not, to a longer length (`rotations` or `duration_s`, the new total, longer
+than the run's own) at that cadence, so the outputs equal those of a run started with the
+longer length at the same metrics interval and frame spacing (the extra sample a finished run
+took at its end, off the cadence, is dropped); if its checkpoint cannot be restored, summary.json
+and metrics.csv are put back as they were. Returns the summary dict.
 """
 from __future__ import annotations
 
@@ -392,29 +394,31 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                             f"at most {MAX_CHUNK_STEPS} steps ({MAX_CHUNK_STEPS * sim.dt:.3g} s) between "
                             "samples: a shorter duration or metrics_every_s", "is too long")
         frame_every = max(1, n_steps // max(n_frames - 1, 1)) if n_frames > 1 else n_steps + 1
-        if ck is not None and a["extend"]:
-            st = ck["meta"]
-            if n_steps <= st["step"]:
-                validate.refuse("extend", f"{duration_s:g} s", f"more than the {st['time_s']:g} s the run "
-                                "has reached", "is not longer")
-            # the run's own cadence: the longer run samples and draws where the shorter one did
-            metric_every = int(st["metric_every"])
-            frame_every = int(st["frame_every"]) if st["frame_every"] <= st["n_steps"] else n_steps + 1
-            n_frames = n_steps // frame_every + 1 if frame_every <= n_steps else n_frames
         if ck is not None:
             st = ck["meta"]
-            own = (n_steps, metric_every, frame_every) if a["extend"] else \
-                (st["n_steps"], st["metric_every"], st["frame_every"])   # extended: pinned above
-            if own + (st["particles"],) != (n_steps, metric_every, frame_every, sim.n):
+            if a["extend"] and n_steps <= st["step"]:
+                validate.refuse("extend", f"{duration_s:g} s", f"more than the {st['time_s']:g} s the run "
+                                "has reached", "is not longer")
+            if (n_steps if a["extend"] else st["n_steps"], st["particles"]) != (n_steps, sim.n):
                 raise SSFInputError(f"--resume: the checkpoint's run ({st['particles']} grains, {st['n_steps']} "
                                     f"steps) does not match the rebuilt one ({sim.n} grains, {n_steps} steps); "
                                     "allowed: the same scene, parameters and code version")
+            # the run's own cadence, kept by every resume: an extended run samples and draws
+            # where it did before (and a later resume of it, too)
+            metric_every = int(st["metric_every"])
+            frame_every = int(st["frame_every"]) if st["frame_every"] <= st["n_steps"] else n_steps + 1
+            if a["extend"]:
+                n_frames = n_steps // frame_every + 1 if frame_every <= n_steps else n_frames
     except BaseException:
         remove_created(created)
         raise
 
     if a["overwrite"]:
         clean_run_dir(out)      # the previous run goes only now that the new one is ready
+    # what the folder said before a resume (a finished run, for an extension): put back as it was
+    # if the checkpoint then cannot be restored
+    kept = {n: (out / n).read_bytes() for n in ("summary.json", "metrics.csv")
+            if ck is not None and (out / n).is_file()}
     rows = list(ck["run_state"]["rows"]) if ck else None
     dropped_end_sample = False
     if ck is not None and a["extend"]:
@@ -594,6 +598,10 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             if viewer is not None:
                 viewer.close()
             writer.close()
+            for name, data in kept.items():
+                tmp = out / f".{name}.kept.tmp"
+                tmp.write_bytes(data)
+                os.replace(tmp, out / name)
             if not isinstance(error, Exception):   # a stop signal: nothing to explain
                 raise error
             raise SSFInputError(f"--resume: the checkpoint in {out} cannot be restored ({error}); the run "

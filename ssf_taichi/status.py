@@ -95,7 +95,8 @@ def _run_folders(path: Path, depth: int = 3) -> list[Path]:
     if depth == 0 or not path.is_dir():
         return []
     found = []
-    for sub in sorted(p for p in path.iterdir() if p.is_dir() and not p.name.endswith(".previous")):
+    from .sweep import set_aside
+    for sub in sorted(p for p in path.iterdir() if p.is_dir() and not set_aside(p.name)):
         found += _run_folders(sub, depth - 1)
     return found
 

@@ -24,10 +24,12 @@ Contract
       or interrupted) and left a checkpoint.npz of the same parameters and seed goes on from it
       (`run_scene(resume=True)`; runs write a checkpoint every 300 s of wall time by default);
       any other run (failed, missing, or stale) is run afresh, an earlier folder moved aside to
-      `<name>.previous`. With `extend=True` a run of the same parameters and seed that is shorter
-      than asked and left a checkpoint (finished or not) is taken on to the new length instead
-      (`run_scene(resume=True, extend=True)`), and one that its stop rule (`stop_when`) ended
-      before the asked length counts as finished, whatever length it was planned for. A failing
+      `<name>.previous` (`.previous2`, ... when that exists: none is deleted). With
+      `extend=True` a run of the same parameters and seed that is shorter than asked and left a
+      checkpoint (finished or not) is taken on to the new length instead
+      (`run_scene(resume=True, extend=True)`), one that is longer than asked counts as finished
+      (extending never shortens a run), and so does one that its stop rule (`stop_when`) ended
+      before the asked length, whatever length it was planned for. A failing
       run does not stop the others: its row says `failed` with the error.
       `options(params) -> dict` (optional, called in the driver with each run's typed parameters)
       gives extra run_scene arguments for that run: its own `rotations` / `duration_s`,
@@ -65,7 +67,6 @@ import math
 import os
 import re
 import shlex
-import shutil
 import sys
 import threading
 import time
@@ -270,16 +271,27 @@ def _length_order(s: dict, rotations, duration_s) -> int | None:
     return None
 
 
-def _finished(folder: Path, spec: RunSpec, rotations, duration_s, extend: bool = False) -> dict | None:
+def _same_run(folder: Path, spec: RunSpec, statuses) -> tuple[dict, dict] | None:
+    """(row, summary) of the run in `folder` when its status is one of `statuses` and it has
+    this spec's seed and parameters; else None."""
     row = row_from_folder(folder)
-    if row["status"] != "completed":
+    if row["status"] not in statuses:
         return None
     chk = row.get("summary_check", {})
     if chk.get("seed") != spec.seed or not spec.same_parameters(chk.get("parameters")):
         return None
-    s = json.loads((folder / "summary.json").read_text())
+    return row, json.loads((folder / "summary.json").read_text())
+
+
+def _finished(folder: Path, spec: RunSpec, rotations, duration_s, extend: bool = False) -> dict | None:
+    found = _same_run(folder, spec, ("completed",))
+    if found is None:
+        return None
+    row, s = found
     order = _length_order(s, rotations, duration_s)
     if order == 0 or (rotations is None and duration_s is None):
+        return row
+    if extend and order == 1:   # longer than asked: extending never shortens a run
         return row
     if extend and s.get("stopped_early") and _length_order(_reached(s), rotations, duration_s) in (-1, 0):
         return row   # its stop rule ended it inside the asked length: the same run, whatever its own length
@@ -296,27 +308,30 @@ def _reached(s: dict) -> dict:
 def _extendable(folder: Path, spec: RunSpec, rotations, duration_s) -> bool:
     """Whether the run in `folder` (same seed and parameters, finished or not) is shorter than
     asked and left a checkpoint to go on from."""
-    if not (folder / "checkpoint.npz").is_file():
-        return False
-    row = row_from_folder(folder)
-    if row["status"] not in ("completed", "running", "interrupted"):
-        return False
-    chk = row.get("summary_check", {})
-    if chk.get("seed") != spec.seed or not spec.same_parameters(chk.get("parameters")):
-        return False
-    return _length_order(json.loads((folder / "summary.json").read_text()), rotations, duration_s) == -1
+    found = (folder / "checkpoint.npz").is_file() and _same_run(folder, spec, ("completed", "running", "interrupted"))
+    return bool(found) and _length_order(found[1], rotations, duration_s) == -1
 
 
 def _resumable(folder: Path, spec: RunSpec) -> bool:
     """Whether the run in `folder` stopped before its end (killed: status 'running'; stopped by a
     signal: 'interrupted') with a checkpoint of this spec (same seed and parameters) to go on from."""
-    if not (folder / "checkpoint.npz").is_file():
-        return False
-    row = row_from_folder(folder)
-    if row["status"] not in ("running", "interrupted"):
-        return False
-    chk = row.get("summary_check", {})
-    return chk.get("seed") == spec.seed and spec.same_parameters(chk.get("parameters"))
+    return (folder / "checkpoint.npz").is_file() and _same_run(folder, spec, ("running", "interrupted")) is not None
+
+
+def set_aside(name: str) -> bool:
+    """Whether a folder name is a run moved aside (<name>.previous, .previous2, ...)."""
+    return re.search(r"\.previous\d*$", name) is not None
+
+
+def _set_aside(runs_dir: Path, name: str) -> Path:
+    """Move a run folder out of the way as <name>.previous (then .previous2, ...: an earlier one
+    is never deleted)."""
+    k, old = 1, runs_dir / f"{name}.previous"
+    while old.exists():
+        k += 1
+        old = runs_dir / f"{name}.previous{k}"
+    (runs_dir / name).rename(old)
+    return old
 
 
 def default_out_dir(scene: str, grid, fixed, seeds, rotations, duration_s) -> Path:
@@ -459,9 +474,7 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
             for sp in todo:
                 folder = runs_dir / sp.name
                 if folder.exists() and sp.name not in resume:   # failed or stale: keep it beside, start afresh
-                    old = runs_dir / f"{sp.name}.previous"
-                    shutil.rmtree(old, ignore_errors=True)
-                    folder.rename(old)
+                    _set_aside(runs_dir, sp.name)
             client, cluster = _client(scheduler, workers)
             if priority is not None:   # the first runs reach idle workers before dask queues the rest
                 todo = sorted(todo, key=lambda sp: -priority(sp.resolved, sp.seed))

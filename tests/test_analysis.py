@@ -280,6 +280,12 @@ def test_dispersion_by_rotation_fits_each_whole_rotation_alone():
     assert list(got) == [1, 2, 3]
     for k, D in truth.items():
         assert got[k] == pytest.approx(D, rel=1e-6), k
+    # samples every 0.05 rotation that have drifted 0.003 off the whole rotations still count;
+    # samples every 0.07 have none near 5 (the nearest, 4.97, is 0.03 off)
+    drift = [(0.05 * q + 0.003, s - L / 2, hogg_profile(s, 0.05 * q + 0.003, 4e-5, L)) for q in range(1, 61)]
+    assert list(dispersion_by_rotation(drift, L)) == [1, 2, 3]
+    coarse = [(0.07 * q, s - L / 2, hogg_profile(s, 0.07 * q, 4e-5, L)) for q in range(1, 101)]
+    assert 5 not in dispersion_by_rotation(coarse, L) and 7 in dispersion_by_rotation(coarse, L)
 
 
 def test_fit_dispersion_exact_and_from_particles():

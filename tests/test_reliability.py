@@ -475,21 +475,43 @@ def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_
     short = run_scene("drum2d", over, duration_s=dur, out_dir=out, frames=4, **kw)
     meta = checkpoint.load(out / "checkpoint.npz")["meta"]
     assert meta["n_steps"] % meta["metric_every"] != 0      # the short run sampled once off the cadence
-    assert len(short["resumed"] if "resumed" in short else []) == 0
+    assert "resumed" not in short
     with pytest.raises(SSFInputError, match="holds a completed run"):
         run_scene("drum2d", None, out_dir=out, resume=True, **kw)
     with pytest.raises(SSFInputError, match=r"duration = '0.04 s' is not longer; allowed: more than the run's own 0.0503 s"):
         run_scene("drum2d", None, duration_s=0.04, out_dir=out, resume=True, extend=True, **kw)
     with pytest.raises(SSFInputError, match=r"--set rpm = '5' differs from the checkpoint"):
         run_scene("drum2d", {"rpm": "5"}, duration_s=2 * dur, out_dir=out, resume=True, extend=True, **kw)
-    ext = run_scene("drum2d", None, rotations=2 * short["rotations"], out_dir=out, resume=True, extend=True, **kw)
+    # a checkpoint that cannot be restored: the finished run's summary and metrics are put back
+    before = {n: (out / n).read_bytes() for n in ("summary.json", "metrics.csv")}
+
+    def cannot(*_a):
+        raise SSFInputError("checkpoint field nl.off does not exist in this run's simulation")
+    with monkeypatch.context() as mp:
+        mp.setattr(checkpoint, "restore", cannot)
+        with pytest.raises(SSFInputError, match="cannot be restored"):
+            run_scene("drum2d", None, duration_s=2 * dur, out_dir=out, resume=True, extend=True, **kw)
+    assert {n: (out / n).read_bytes() for n in before} == before
+
+    # extended, stopped part-way (a checkpoint at every sample until then), then resumed plainly:
+    # the resume keeps the extended run's length and cadence
+    def stop(row):
+        if row["time_s"] > 1.5 * dur:
+            raise KeyboardInterrupt
+        return False
+    with pytest.raises(KeyboardInterrupt):
+        run_scene("drum2d", None, rotations=2 * short["rotations"], out_dir=out, resume=True, extend=True,
+                  stop_when=stop, **dict(kw, checkpoint_every_s=1e-9))
+    assert json.loads((out / "summary.json").read_text())["status"] == "interrupted"
+    ext = run_scene("drum2d", None, out_dir=out, resume=True, **kw)
     ref = run_scene("drum2d", over, duration_s=2 * dur, out_dir=tmp_path / "ref", frames=7,
                     metrics_every_s=meta["metric_every"] * short["dt_s"], **kw)
     assert ext["status"] == "completed" and ext["steps"] == ref["steps"] == 2 * meta["n_steps"] + 1
     assert ext["duration_s"] == pytest.approx(2 * dur, rel=1e-12)
-    assert ext["resumed"] == [dict(from_step=meta["n_steps"], from_time_s=meta["time_s"],
-                                   from_wall_time_s=short["wall_time_s"],
-                                   extended_from_duration_s=dur, extended_to_duration_s=ext["duration_s"])]
+    assert len(ext["resumed"]) == 2 and ext["resumed"][0] == dict(
+        from_step=meta["n_steps"], from_time_s=meta["time_s"], from_wall_time_s=short["wall_time_s"],
+        extended_from_duration_s=dur, extended_to_duration_s=ext["duration_s"])
+    assert "extended_from_duration_s" not in ext["resumed"][1]
     assert ext["frames_written"] == ref["frames_written"] == 7
     # times add up over the resume: this segment's DEM time on top of the first run's total
     assert ext["total_time_s"] >= short["total_time_s"] + (ext["wall_time_s"] - short["wall_time_s"])
@@ -502,7 +524,6 @@ def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_
     fa = checkpoint.load(out / "checkpoint.npz")
     fb = checkpoint.load(tmp_path / "ref" / "checkpoint.npz")
     np.testing.assert_allclose(fa["fields"]["s.x"], fb["fields"]["s.x"], rtol=0, atol=1e-12)
-    assert fa["meta"]["args"]["duration_s"] == ext["duration_s"]      # a later --resume keeps the new length
     assert (out / "movie.gif").stat().st_size > 0
 
 
@@ -581,6 +602,11 @@ def test_sweep_extend_takes_finished_runs_to_a_longer_length(tmp_path, ssf_cache
     again = run_sweep(scene, {"k": ["1"]}, duration_s=0.006, **kw)
     assert again["skipped"] == 0 and (out / "runs" / "k=1_seed0.previous").exists()
     assert "resumed" not in json.loads((out / "runs" / "k=1_seed0" / "summary.json").read_text())
+    # extending never shortens: a run longer than asked counts as finished
+    assert run_sweep(scene, {"k": ["1"]}, duration_s=0.004, extend=True, **kw)["skipped"] == 1
+    # a second run set aside keeps the first one (.previous2)
+    run_sweep(scene, {"k": ["1"]}, duration_s=0.002, **kw)
+    assert (out / "runs" / "k=1_seed0.previous").exists() and (out / "runs" / "k=1_seed0.previous2").exists()
 
 
 def test_dem_time_estimate_follows_kernel_and_threads():

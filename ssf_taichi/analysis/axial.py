@@ -250,24 +250,33 @@ def fit_dispersion(centres_from_end, C, N_rot, length_m, n_terms=9, colour1_half
     return u * L**2 / n_ref
 
 
-def dispersion_by_rotation(profiles, length_m, slice_width_m=None, tol=1e-3) -> dict:
+def dispersion_by_rotation(profiles, length_m, slice_width_m=None, tol=None) -> dict:
     """D (m^2/rev) fitted to the single profile at each whole rotation, as the thesis reads it
     (one fit after 5 and one after 7 rotations, Table 3.I), where the joint fit of
     :func:`fit_dispersion` weighs every profile of the run at once.
 
     ``profiles``: (N_rot, slice centres in drum-centred coordinates (m), C) in the order taken
-    (as ``RunAnalysis.profiles``); a profile counts for rotation k >= 1 when its N_rot is within
-    ``tol`` rotations of k (sample times are whole steps, a few 1e-6 rotation off), the first
-    such one. Returns {k: D_k} (int keys, ascending); rotations without such a profile are left
-    out.
+    (as ``RunAnalysis.profiles``); rotation k >= 1 takes the profile nearest to it when that is
+    within ``tol`` rotations (default: a quarter of the median spacing of the profiles, since
+    sample times are whole steps and drift off the whole rotations by up to half a step per
+    sample). Returns {k: D_k} (int keys, ascending); rotations without such a profile are left
+    out (a run sampled every 0.07 rotation has none near 5: sample at a divisor of the rotation).
     """
     L = _check_length(length_m)
+    ns = np.array([float(n) for n, _c, _C in profiles])
+    if ns.size == 0:
+        return {}
+    if tol is None:
+        gaps = np.diff(np.sort(ns))
+        gaps = gaps[gaps > 0]
+        tol = 0.25 * float(np.median(gaps)) if gaps.size else 1e-3
     out = {}
-    for n, c, C in profiles:
-        k = int(round(float(n)))
-        if k >= 1 and abs(float(n) - k) <= tol and k not in out:
-            out[k] = fit_dispersion(np.asarray(c, float) + L / 2, C, float(n), L, slice_width_m=slice_width_m)
-    return dict(sorted(out.items()))
+    for k in range(1, int(np.floor(ns.max() + tol)) + 1):
+        i = int(np.argmin(np.abs(ns - k)))
+        if abs(ns[i] - k) <= tol:
+            _n, c, C = profiles[i]
+            out[k] = fit_dispersion(np.asarray(c, float) + L / 2, C, float(ns[i]), L, slice_width_m=slice_width_m)
+    return out
 
 
 def axial_entropy(C, weights=None) -> float:
