@@ -550,6 +550,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                 for row in writer.rows:
                     stop_when(row)
             log(f"resumed at step {sim.step_count} (t = {sim.t:.6g} s) from {out / 'checkpoint.npz'}")
+            if a["extend"] and ck["run_state"].get("stopped_early"):
+                log(f"warning: its stop rule had ended this run at t = {sim.t:.6g} s; --extend takes it on past that")
         sim.schedule.add(EverySteps(metric_every), timed(sample_metrics), name="metrics")
         from .io.exports import attach_run_exports   # streamed trajectory, --vtk-every (io/exports.py)
         attach_run_exports(sim, out, summary, wrap=timed)
