@@ -43,14 +43,15 @@ def run_case(case, a, out: Path, extra=()):
     s = json.loads(summ.read_text()) if summ.exists() else {}
     prev, planned = s.get("status"), s.get("rotations")
     shorter = planned is not None and planned < a.rotations * (1 - 1e-9)
-    longer_ok = a.extend and shorter and (d / "checkpoint.npz").exists()
+    has_ck = (d / "checkpoint.npz").exists()
+    longer_ok = a.extend and shorter and has_ck
     if a.resume and prev == "completed" and not longer_ok:
         if shorter:
             print(f"case {case}: reused as it is, {planned:g} of the {a.rotations:g} rotations asked "
-                  + ("(--extend goes on from its checkpoint)" if (d / "checkpoint.npz").exists()
+                  + ("(--extend goes on from its checkpoint)" if has_ck
                      else "(no checkpoint: run it again without --resume)"), flush=True)
         return tag, s
-    if a.resume and (longer_ok or prev in ("running", "interrupted")) and (d / "checkpoint.npz").exists():
+    if a.resume and (longer_ok or prev in ("running", "interrupted")) and has_ck:
         # killed (status still 'running'), interrupted, or finished shorter (--extend): go on
         # from its checkpoint
         cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--resume", str(d), "--no-progress"]
