@@ -161,7 +161,7 @@ def run_all(a, out: Path):
                          seeds=1 if study == "large_rpm" else a.seeds, out_dir=out / study,
                          progress=False, options=options, first_seed=a.seed, priority=priority, extend=a.extend,
                          log=lambda s, study=study: print(f"[{study}] {s}", flush=True)))
-    for e in run_sweeps(jobs, workers=a.workers, scheduler=a.scheduler):
+    for e in run_sweeps(jobs, workers=a.workers, scheduler=a.scheduler, max_hours=a.max_hours):
         print("error:", e)
 
 
@@ -285,6 +285,9 @@ def main(argv=None):
     ap.add_argument("--large-rpm", type=float, default=2.0, help="rpm of the D = 1.0 m mixing runs")
     ap.add_argument("--large-rotations", type=float, default=21.0, help="rotation budget at D = 1.0 m")
     ap.add_argument("--out", default="outputs/validate_drum2d_thesis")
+    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+                    help="wall-time limit of the whole campaign: runs under way stop with a checkpoint "
+                         "after H hours, runs not started are left; the same command goes on")
     ap.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU cores)")
     ap.add_argument("--scheduler", default=None, help="a running dask scheduler to run the cases on")
     ap.add_argument("--report", action="store_true", help="only print the tables of the finished runs")

@@ -15,6 +15,7 @@ run continues from its checkpoint, so the ~1 h per rotation per run can span ses
 cases share one dask cluster (--workers runs side by side, one Taichi thread each).
 
     python benchmarks/validate_drum3d.py --rotations 5 --workers 2
+    python benchmarks/validate_drum3d.py --cases none --rotations 5 --workers 1 --threads 2
     python benchmarks/validate_drum3d.py --report
 """
 from __future__ import annotations
@@ -46,9 +47,10 @@ def run(a, out: Path):
                          progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
                          # samples every 0.05 rotation, so that every whole rotation has its
                          # profile (the thesis fits the profiles after 5 and after 7 rotations)
-                         options=lambda p: dict(checkpoint_every_s=300.0, metrics_every_s=60.0 / a.rpm / 20),
+                         options=lambda p: dict(checkpoint_every_s=300.0, metrics_every_s=60.0 / a.rpm / 20,
+                                                threads=a.threads),
                          priority=lambda p, seed, rank=rank: -rank, extend=a.extend))
-    for e in run_sweeps(jobs, workers=a.workers):
+    for e in run_sweeps(jobs, workers=a.workers, max_hours=a.max_hours):
         print("error:", e)
 
 
@@ -136,7 +138,13 @@ def main(argv=None):
                          "their checkpoints, e.g. the thesis' 7 rotations after 5")
     ap.add_argument("--rpm", type=float, default=2.0)
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+                    help="wall-time limit of the whole campaign: runs under way stop with a checkpoint "
+                         "after H hours, runs not started are left; the same command goes on")
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--threads", type=int, default=1,
+                    help="CPU threads per run (default 1: --workers runs share the cores); "
+                         "--workers 1 --threads 2 runs one case on both cores with the partitioned kernel")
     ap.add_argument("--out", default="outputs/validate_drum3d")
     ap.add_argument("--report", action="store_true")
     a = ap.parse_args(argv)

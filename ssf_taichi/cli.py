@@ -2,7 +2,9 @@
 
 Exit status: 0 success, 2 bad input (unknown scene, key or value, unsafe dt), 3 the run became
 unphysical (NaN, runaway energy, overlap, grid overflow, particle left the domain; outputs so
-far are kept; for `sweep`: one run or more failed, the others finished), 130 interrupted.
+far are kept; for `sweep`: one run or more failed, the others finished), 75 stopped at the
+--max-hours wall-time limit with a checkpoint (for `sweep`: runs left to the same command), 130
+interrupted.
 `--version` prints the version; `--verbose` (before or after the subcommand) shows Taichi's
 start-up banner, which is otherwise kept out of the output. summary.json's `command` is the
 command line as typed, quoted so that it can be pasted back into a shell.
@@ -10,6 +12,7 @@ command line as typed, quoted so that it can be pasted back into a shell.
 from __future__ import annotations
 
 import argparse
+import math
 import shlex
 import sys
 
@@ -26,6 +29,16 @@ def _positive_int(text):
     return v
 
 
+def _hours(text):
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of hours > 0, got {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a number of hours > 0, got {text!r}")
+    return v
+
+
 def _float(text):
     try:
         return float(text)
@@ -37,6 +50,7 @@ EXIT_STATUS = """exit status:
   0    done
   2    bad input (the message names the parameter and what is allowed)
   3    the run became unphysical (outputs so far are kept; summary.json says failed)
+  75   stopped at the --max-hours wall-time limit (checkpoint written: continue with --resume DIR)
   130  interrupted (outputs so far are kept)"""
 
 EPILOGS = {
@@ -83,6 +97,7 @@ exit status:
   0    every run completed
   2    bad input (checked for every combination before any run starts)
   3    one run or more failed (the others completed; sweep.csv names each error)
+  75   the --max-hours limit stopped runs or kept them from starting (the same command goes on)
   130  interrupted (finished runs are kept)""",
     "status": """examples:
   python -m ssf_taichi status outputs/drum2d-default
@@ -142,6 +157,9 @@ def _add_sweep_parser(sub) -> None:
     sw.add_argument("--extend", action="store_true",
                     help="continue runs shorter than --rotations/--duration (finished or not) from their "
                          "checkpoints instead of starting them again")
+    sw.add_argument("--max-hours", type=_hours, metavar="H",
+                    help="wall-time limit of the whole sweep (e.g. a batch job's): runs under way stop "
+                         "with a checkpoint, runs not started by then are left; the same command goes on")
 
 
 def _run_sweep(args) -> int:
@@ -150,13 +168,20 @@ def _run_sweep(args) -> int:
     res = run_sweep(args.name, parse_grid(args.grid), fixed=parse_set_args(args.sets), seeds=args.seeds,
                     rotations=args.rotations, duration_s=args.duration, out_dir=args.out,
                     scheduler=args.scheduler, workers=args.workers, frames=args.frames,
-                    precision=args.precision, progress=not args.no_progress, extend=args.extend)
-    failed = [r for r in res["runs"] if r["status"] != "completed"]
-    print(f"sweep: {len(res['runs']) - len(failed)} of {len(res['runs'])} runs completed "
+                    precision=args.precision, progress=not args.no_progress, extend=args.extend,
+                    max_hours=args.max_hours)
+    from .sweep import stopped_by_time
+    left = [r for r in res["runs"] if stopped_by_time(r)]
+    failed = [r for r in res["runs"] if r["status"] != "completed" and not stopped_by_time(r)]
+    print(f"sweep: {len(res['runs']) - len(failed) - len(left)} of {len(res['runs'])} runs completed "
           f"({res['skipped']} finished earlier) -> {res['csv']}")
     for r in failed:
         print(f"  failed: {r['run']}: {r.get('error')}", file=sys.stderr)
-    return 3 if failed else 0
+    if left:
+        print(f"  {len(left)} runs stopped at the --max-hours limit or not started "
+              f"({', '.join(r['run'] for r in left)}): the same command goes on with them", file=sys.stderr)
+    from .errors import WALL_TIME_EXIT_STATUS
+    return 3 if failed else (WALL_TIME_EXIT_STATUS if left else 0)
 
 
 def _run_length_line(name: str) -> str:
@@ -215,6 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--checkpoint-every", type=_float, default=None, metavar="SECONDS",
                     help="write checkpoint.npz (the complete state) every SECONDS of wall time and at "
                          "the end (default 300, or the resumed run's; 0 = never)")
+    sc.add_argument("--max-hours", type=_hours, metavar="H",
+                    help="wall-time limit (e.g. a batch job's, less a few minutes for the plots and "
+                         "movie): the run stops after H hours with a checkpoint and exit status 75; "
+                         "--resume DIR goes on")
     sub.add_parser("list", help="list scenes with their parameters, defaults and units")
     vf = sub.add_parser("verify", help="write the work-precision (error vs run time) report")
     vf.add_argument("--quick", action="store_true", help="a short sweep (a couple of minutes)")
@@ -289,7 +318,8 @@ def _main(argv) -> int:
                       movie=args.movie, live=args.live, arch=args.arch, precision=args.precision,
                       seed=args.seed, dt=args.dt, unsafe=args.unsafe, progress=not args.no_progress,
                       overwrite=args.overwrite, resume=bool(args.resume), extend=args.extend,
-                      checkpoint_every_s=args.checkpoint_every, threads=args.threads)
+                      checkpoint_every_s=args.checkpoint_every, threads=args.threads,
+                      max_wall_s=None if args.max_hours is None else 3600.0 * args.max_hours)
             return 0
         if args.command == "pept":
             from pathlib import Path

@@ -4,7 +4,9 @@ Contract: every error names the parameter (or quantity) at fault and, where it a
 allowed range, so the CLI can print it verbatim and exit with status 2 (input) or 3 (run).
 `RunInterrupted` is raised by the run driver's SIGINT/SIGTERM handler; it is a
 KeyboardInterrupt (code that stops on Ctrl-C stops on it too) carrying the signal number and
-the exit status 128 + signal (130 for SIGINT, 143 for SIGTERM).
+the exit status 128 + signal (130 for SIGINT, 143 for SIGTERM). `WallTimeLimit` is the same stop
+asked for by the run itself (`max_wall_s`, the CLI's --max-hours, as GROMACS' -maxh): exit
+status 75 (EX_TEMPFAIL, "try again": a job script resubmits with --resume).
 """
 
 
@@ -42,3 +44,20 @@ class RunInterrupted(KeyboardInterrupt):
         self.signum = int(signum)
         self.signal_name = name
         self.exit_status = 128 + int(signum)
+
+
+#: exit status of a run stopped at its wall-time limit (sysexits.h EX_TEMPFAIL)
+WALL_TIME_EXIT_STATUS = 75
+
+
+class WallTimeLimit(RunInterrupted):
+    """A run that reached its wall-time limit (`max_wall_s`): stopped like a signal, between
+    launches, with a checkpoint to go on from; `exit_status` = WALL_TIME_EXIT_STATUS."""
+
+    def __init__(self, limit_s: float, out_dir=None):
+        KeyboardInterrupt.__init__(self, f"stopped at the wall-time limit ({limit_s / 3600:.4g} h)"
+                                   + (f"; continue with --resume {out_dir}" if out_dir else ""))
+        self.signum = None
+        self.signal_name = "wall-time limit"
+        self.exit_status = WALL_TIME_EXIT_STATUS
+        self.limit_s = float(limit_s)

@@ -13,7 +13,9 @@ Stops: on a SimulationError the outputs written so far are flushed, summary.json
 'failed' and the error, and the error is re-raised; SIGINT and SIGTERM (errors.RunInterrupted)
 likewise give status 'interrupted', with plots and movie made from what exists, and a signal
 during the time loop first lets the current launch of steps end (at most the guards' interval,
-200 steps) and writes a checkpoint there (a second signal stops at once); any other exception
+200 steps) and writes a checkpoint there (a second signal stops at once); `max_wall_s` (the
+CLI's --max-hours) stops the run the same way once that much wall time has passed since the
+call (errors.WallTimeLimit, exit status 75; refused without checkpoints); any other exception
 is recorded as 'failed' and re-raised.
 Checkpoints: every `checkpoint_every_s` seconds of wall time (default DEFAULT_CHECKPOINT_S, or
 the resumed run's; 0 = never) and at the end, the
@@ -45,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, runtime, validate
-from .errors import RunInterrupted, SSFInputError
+from .errors import RunInterrupted, SSFInputError, WallTimeLimit
 from .io.output import RunWriter, clean_run_dir, default_out_dir, prepare_out_dir, remove_created
 from .scene import Context, load_scene, resolve_params
 from .progress import RunProgress
@@ -146,6 +148,8 @@ def _check_args(a: dict) -> dict:
                                     unit="s", allow_none=True)
     out["checkpoint_every_s"] = v.real("checkpoint_every", a["checkpoint_every_s"], lo=0.0, unit="s",
                                        allow_none=True)
+    out["max_wall_s"] = v.real("max_wall_s", a["max_wall_s"], lo=0.0, lo_open=True, hi=1e9, unit="s",
+                               allow_none=True)
     for k in ("stop_when", "log"):
         if a[k] is not None and not callable(a[k]):
             v.refuse(k, a[k], "a callable")
@@ -296,16 +300,22 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
               dt: float | None = None, unsafe: bool = False, progress: bool = True,
               metrics_every_s: float | None = None, stop_when=None, log=print,
               overwrite: bool = False, resume: bool = False, extend: bool = False,
-              checkpoint_every_s: float | None = None, threads: int | None = None) -> dict:
+              checkpoint_every_s: float | None = None, threads: int | None = None,
+              max_wall_s: float | None = None) -> dict:
     """Run a scene; see the module docstring. `stop_when(row) -> bool` (optional) ends the run
     early after a metrics sample (e.g. once the entropy passes a threshold). `threads`: CPU
-    threads (default: TI_CPU_MAX_NUM_THREADS, else every core)."""
+    threads (default: TI_CPU_MAX_NUM_THREADS, else every core). `max_wall_s`: wall-time limit
+    (s, counted from this call): the run stops at the first launch of steps that ends past it,
+    as on a stop signal (checkpoint, status 'interrupted', outputs completed), and raises
+    errors.WallTimeLimit (CLI exit status 75)."""
+    t_call = time.monotonic()
     a = _check_args(dict(scene_name=scene_name, overrides=overrides, rotations=rotations,
                          duration_s=duration_s, out_dir=out_dir, frames=frames, movie=movie,
                          live=live, arch=arch, precision=precision, seed=seed, dt=dt, unsafe=unsafe,
                          progress=progress, metrics_every_s=metrics_every_s, stop_when=stop_when,
                          log=log, overwrite=overwrite, resume=resume, extend=extend,
-                         checkpoint_every_s=checkpoint_every_s, threads=threads))
+                         checkpoint_every_s=checkpoint_every_s, threads=threads,
+                         max_wall_s=max_wall_s))
     ck = None
     scene = load_scene(a["scene_name"])
     if a["resume"]:
@@ -322,6 +332,11 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
             validate.refuse("--resume", a["out_dir"], "a run that was stopped before its end (or "
                             "--extend with a longer length)", "holds a completed run")
         a = _resume_args(a, ck["meta"], scene)
+    if a["max_wall_s"] is not None and a["checkpoint_every_s"] == 0:
+        raise SSFInputError(f"max_hours = {a['max_wall_s'] / 3600:g} h is given with checkpoint_every = 0; "
+                            "allowed: a run that writes checkpoints (checkpoint_every > 0: the run goes on "
+                            "from its checkpoint after the limit)")
+    a["deadline"] = None if a["max_wall_s"] is None else t_call + a["max_wall_s"]
     params = resolve_params(scene, a["overrides"] or {})
     _early_rotation_check(scene, params, a["rotations"])
     concrete = runtime.resolve_arch(a["arch"])
@@ -561,17 +576,26 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         done = sim.step_count
         last_ck = time.monotonic()
         stop.deferred = True     # a stop signal now ends the run after the current launch
+        deadline = a["deadline"]
+
+        def over_time():
+            return deadline is not None and time.monotonic() >= deadline
+
         while done < n_steps:
             # chunks end at multiples of metric_every (also after a resume from inside a chunk)
             nxt = min(n_steps, (done // metric_every + 1) * metric_every)
             t0, w0 = time.perf_counter(), writer_s[0]
-            sim.advance(nxt - done, stop=lambda: stop.pending)
+            sim.advance(nxt - done, stop=lambda: stop.pending or over_time())
             t_wall += time.perf_counter() - t0 - (writer_s[0] - w0)
             done = sim.step_count
             bar.update(done)
             if done < n_steps and stop.pending:
                 stopped_whole[0] = True
                 stop.raise_pending()
+            if done < n_steps and over_time():
+                stopped_whole[0] = True
+                stop.armed = False
+                raise WallTimeLimit(a["max_wall_s"], out)
             if done == n_steps and done % metric_every != 0:
                 sample_metrics()
             if stop_when is not None and writer.rows and stop_when(writer.rows[-1]):

@@ -11,7 +11,7 @@ Contract
       `key=value_..._seedS`.
   `run_sweep(scene, grid, fixed=None, seeds=1, rotations=None, duration_s=None, out_dir=None,
       scheduler=None, workers=None, frames=0, precision="f64", progress=True, log=print,
-      options=None, first_seed=0, priority=None, extend=False) -> dict`
+      options=None, first_seed=0, priority=None, extend=False, max_hours=None, deadline=None) -> dict`
       runs every RunSpec through `run.run_scene` into out_dir/runs/<name>/ (the usual outputs;
       `log.txt` with the run's log, `error.txt` with the traceback of a failed run), one Taichi
       CPU thread per run (run_scene(threads=1), and TI_CPU_MAX_NUM_THREADS=1 in the workers it
@@ -30,7 +30,11 @@ Contract
       (`run_scene(resume=True, extend=True)`), one that is longer than asked counts as finished
       (extending never shortens a run), and so does one that its stop rule (`stop_when`) ended
       before the asked length, whatever length it was planned for. A failing
-      run does not stop the others: its row says `failed` with the error.
+      run does not stop the others: its row says `failed` with the error. `max_hours` (or an
+      absolute `deadline`, time.time() seconds, which `run_sweeps(max_hours=...)` shares between
+      sweeps): a wall-time limit for the sweep, e.g. a batch job's; runs under way then stop with
+      a checkpoint (status 'interrupted'), runs not started by then are left (status 'not
+      started', no folder), and the same call later goes on with both (`stopped_by_time(row)`).
       `options(params) -> dict` (optional, called in the driver with each run's typed parameters)
       gives extra run_scene arguments for that run: its own `rotations` / `duration_s`,
       `metrics_every_s`, `stop_when` (picklable: it runs on the worker; `HeldAbove` ends a run
@@ -186,14 +190,23 @@ def _command(scene, params, seed, rotations, duration_s, out, frames, precision)
 
 
 def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision="f64", extra=None,
-            resume=False) -> dict:
+            resume=False, deadline=None) -> dict:
     """One run of the sweep (executed on a dask worker); never raises for a failed run. `extra`:
     more run_scene keyword arguments (metrics_every_s, stop_when, checkpoint_every_s). `resume`:
-    continue the run in `out` from its checkpoint (a run killed or interrupted earlier)."""
+    continue the run in `out` from its checkpoint (a run killed or interrupted earlier).
+    `deadline` (time.time() seconds): the sweep's wall-time limit; a run that would start after
+    it is not started (status 'not started', its folder untouched), one under way stops there
+    with a checkpoint (run_scene's max_wall_s; status 'interrupted')."""
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     # one CPU thread per run, passed to the run (not set in os.environ: a sweep run in-process
     # must not leave the caller's later Taichi runtimes with one thread)
     kw = {"threads": 1, **(extra or {})}
+    if deadline is not None:
+        left = float(deadline) - time.time()
+        if left <= 0:
+            return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit (--max-hours) "
+                        "was reached before this run started; the same command starts it")
+        kw["max_wall_s"] = left
     out = Path(out)
     t0 = time.perf_counter()
     with _RUN_LOCK:
@@ -242,6 +255,17 @@ def _flatten(d: dict, prefix: str = "") -> dict:
         elif isinstance(v, (int, float)) or v is None:
             out[key] = v
     return out
+
+
+#: sweep row status of a run that the sweep's wall-time limit kept from starting
+NOT_STARTED = "not started"
+
+
+def stopped_by_time(row: dict) -> bool:
+    """Whether a sweep row is a run that the sweep's wall-time limit stopped or kept from starting
+    (the same command continues it)."""
+    return row.get("status") == NOT_STARTED or (row.get("status") == "interrupted"
+                                                 and "WallTimeLimit" in str(row.get("error")))
 
 
 def row_from_folder(out) -> dict:
@@ -385,7 +409,14 @@ def _client(scheduler, workers):
     return Client(cluster), cluster
 
 
-def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = None) -> list:
+def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = None,
+               max_hours: float | None = None) -> list:
+    """Several sweeps (run_sweep keyword dicts) on one cluster; `max_hours`: one wall-time limit
+    for all of them (run_sweep's), from this call."""
+    if max_hours is not None:
+        if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
+            raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
+        jobs = [dict(j, deadline=time.time() + 3600.0 * max_hours) for j in jobs]
     client, cluster = (None, None)
     address = scheduler
     if address is None:
@@ -417,11 +448,20 @@ def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = N
 def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1, rotations: float | None = None,
               duration_s: float | None = None, out_dir=None, scheduler: str | None = None,
               workers: int | None = None, frames: int = 0, precision: str = "f64", progress: bool = True,
-              log=print, options=None, first_seed: int = 0, priority=None, extend: bool = False) -> dict:
+              log=print, options=None, first_seed: int = 0, priority=None, extend: bool = False,
+              max_hours: float | None = None, deadline: float | None = None) -> dict:
+    """Run every combination of `grid` x `seeds` (see the module docstring). `max_hours`: wall-time
+    limit of the whole sweep from this call (or `deadline`, in time.time() seconds, shared by
+    several sweeps): runs under way then stop with a checkpoint, runs not yet started are left
+    (status 'not started'), and the same call later goes on with both."""
     if rotations is not None and duration_s is not None:
         raise SSFInputError("give either --rotations or --duration, not both")
     if workers is not None and workers < 1:
         raise SSFInputError(f"--workers must be >= 1; got {workers}")
+    if max_hours is not None:
+        if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
+            raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
+        deadline = time.time() + 3600.0 * max_hours if deadline is None else min(deadline, time.time() + 3600.0 * max_hours)
     fixed = dict(fixed or {})
     specs = plan(scene, grid, fixed, seeds, first_seed)
     out = Path(out_dir) if out_dir else default_out_dir(scene, grid, fixed, seeds, rotations, duration_s)
@@ -480,7 +520,7 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
                 todo = sorted(todo, key=lambda sp: -priority(sp.resolved, sp.seed))
             futs = {client.submit(run_one, scene, sp.params, sp.seed, extra[sp.name][0], extra[sp.name][1],
                                   str((runs_dir / sp.name).resolve()), frames, precision, extra[sp.name][2],
-                                  sp.name in resume, pure=False,
+                                  sp.name in resume, deadline, pure=False,
                                   priority=0 if priority is None else priority(sp.resolved, sp.seed),
                                   key=f"ssf-run-{_safe(sp.name)}-{time.time_ns()}"): sp
                     for sp in todo}

@@ -87,6 +87,7 @@ BAD_CLI = [
     (["--set", "init_file=missing.csv"], "init_file = 'missing.csv' does not exist"),
     (["--set", "init_file=grains.dat"], "has an unsupported type"),
     (["--extend", "--rotations", "2"], "--extend needs --resume DIR"),
+    (["--max-hours", "1", "--checkpoint-every", "0"], "max_hours = 1 h is given with checkpoint_every = 0"),
 ]
 
 
@@ -108,6 +109,9 @@ def test_bad_cli_input_exits_2_with_one_line(capsys, isolated, extra, needle):
     (["--movie", "avi"], "--movie"),
     (["--arch", "tpu"], "--arch"),
     (["--overwrite", "--resume", "x"], "not allowed with argument"),
+    (["--max-hours", "0"], "--max-hours"),
+    (["--max-hours", "nan"], "--max-hours"),
+    (["--max-hours", "-2"], "--max-hours"),
 ])
 def test_bad_option_values_are_usage_errors(capsys, isolated, extra, needle):
     code, out, err = _cli(capsys, ["scene", "drum2d", *extra, "--out", str(isolated / "o")])
@@ -278,6 +282,9 @@ BAD_API = [
     (dict(rotations=1.0, duration_s=1.0), "both given"),
     (dict(extend=True, resume=True, out_dir="o"), "--extend needs --resume DIR and the new total length"),
     (dict(extend=1, resume=True, out_dir="o", rotations=2.0), "extend = 1 is not allowed"),
+    (dict(max_wall_s=0.0), "max_wall_s = 0 is out of range"),
+    (dict(max_wall_s=float("nan")), "max_wall_s = nan is not a finite number"),
+    (dict(max_wall_s=60.0, checkpoint_every_s=0.0), "max_hours = 0.0166667 h is given with checkpoint_every = 0"),
 ]
 
 
@@ -563,6 +570,62 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
     assert not (out / "runs" / "k=1_seed0.previous").exists()     # not moved aside and rerun
     assert (run / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
     assert "resuming from" in (run / "log.txt").read_text()
+
+
+PROBE = str(REPO / "tests" / "data" / "sweep_probe_scene.py")
+
+
+def test_max_hours_stops_with_a_checkpoint_and_resume_finishes_the_run(capsys, isolated):
+    """--max-hours: a run past its wall-time limit stops between launches as on a stop signal,
+    with a checkpoint, summary.json 'interrupted' naming the limit and exit status 75; --resume
+    takes it to the same end as a run without a limit (the same metrics, bit for bit)."""
+    from ssf_taichi import checkpoint
+    args = ["scene", PROBE, "--duration", "0.002", "--frames", "0", "--movie", "none", "--no-progress"]
+    code, _, err = _cli(capsys, [*args, "--out", str(isolated / "ref")])
+    assert code == 0, err
+    ref = json.loads((isolated / "ref" / "summary.json").read_text())
+    out = isolated / "lim"
+    code, _, err = _cli(capsys, [*args, "--out", str(out), "--max-hours", "1e-9"])
+    assert code == 75, err
+    assert "stopped at the wall-time limit" in err and f"continue with --resume {out}" in err, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and "wall-time limit" in s["error"]
+    ck = checkpoint.load(out / checkpoint.FILE_NAME)
+    assert ck["meta"]["status"] == "interrupted" and ck["meta"]["step"] < ref["steps"]
+    code, _, err = _cli(capsys, ["scene", PROBE, "--resume", str(out), "--no-progress"])
+    assert code == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed" and s["steps"] == ref["steps"] and len(s["resumed"]) == 1
+    assert (out / "metrics.csv").read_text() == (isolated / "ref" / "metrics.csv").read_text()
+
+
+def test_sweep_max_hours_leaves_runs_to_the_same_command(capsys, tmp_path, ssf_cache, monkeypatch):
+    """A sweep's wall-time limit: runs that would start after it are not started (no folder,
+    status 'not started'); a run under way at the limit stops with a checkpoint; the same sweep
+    without a limit then starts the one and continues the other from its checkpoint; the CLI
+    exits 75 while runs are left."""
+    pytest.importorskip("distributed")
+    from ssf_taichi.sweep import NOT_STARTED, run_one, run_sweep, stopped_by_time
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    out = tmp_path / "sw"
+    kw = dict(duration_s=0.002, out_dir=out, workers=1, progress=False, log=lambda s: None)
+    late = run_sweep(PROBE, {"k": ["1", "2"]}, deadline=time.time() - 1.0, **kw)
+    assert [r["status"] for r in late["runs"]] == [NOT_STARTED, NOT_STARTED]
+    assert all(stopped_by_time(r) for r in late["runs"])
+    assert not (out / "runs" / "k=1_seed0").exists() and not (out / "runs" / "k=2_seed0").exists()
+    # a run whose limit comes during its setup stops at its first launch, with a checkpoint
+    row = run_one(PROBE, {"k": "1"}, 0, None, 0.002, out / "runs" / "k=1_seed0", deadline=time.time() + 0.05)
+    assert row["status"] == "interrupted" and stopped_by_time(row), row
+    assert (out / "runs" / "k=1_seed0" / "checkpoint.npz").is_file()
+    res = run_sweep(PROBE, {"k": ["1", "2"]}, **kw)
+    assert [r["status"] for r in res["runs"]] == ["completed", "completed"]
+    assert not any(stopped_by_time(r) for r in res["runs"])
+    s1 = json.loads((out / "runs" / "k=1_seed0" / "summary.json").read_text())
+    assert len(s1["resumed"]) == 1 and not (out / "runs" / "k=1_seed0.previous").exists()
+    assert "resumed" not in json.loads((out / "runs" / "k=2_seed0" / "summary.json").read_text())
+    code, _, err = _cli(capsys, ["sweep", PROBE, "--grid", "k=3", "--duration", "0.002", "--workers", "1",
+                                 "--no-progress", "--out", str(out), "--max-hours", "1e-9"])
+    assert code == 75 and "--max-hours limit" in err, (code, err)
 
 
 def _stop_at_first_sample(params):
