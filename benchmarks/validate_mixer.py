@@ -63,6 +63,13 @@ def run_case(case, a, out: Path, extra=()):
                "--frames", str(a.frames)]
         for kv in list(a.set) + list(extra):
             cmd += ["--set", kv]
+    if a.deadline is not None:   # --max-hours: what is left of it, or not started at all
+        left = a.deadline - time.time()
+        if left <= 0:
+            print(f"case {case}: not started (the --max-hours limit has passed; the same command starts it)",
+                  flush=True)
+            return tag, {"status": "not started"}
+        cmd += ["--max-hours", repr(left / 3600.0)]
     with open(out / f"{tag}.log", "a") as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
     return tag, (json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"})
@@ -209,6 +216,9 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", default="outputs/validate_mixer")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+                    help="wall-time limit of the whole command: a case under way stops with a checkpoint "
+                         "after H hours (continue with --resume), cases not started are left")
     ap.add_argument("--extend", action="store_true",
                     help="with --resume: take runs shorter than --rotations on to it from their checkpoints")
     ap.add_argument("--compare", action="store_true",
@@ -216,6 +226,9 @@ def main(argv=None):
     ap.add_argument("--plot", metavar="PNG", help="only plot the entropy of every case folder against "
                     "blade rotations (no runs)")
     a = ap.parse_args(argv)
+    if a.max_hours is not None and not a.max_hours > 0:
+        ap.error(f"--max-hours must be > 0 hours; got {a.max_hours}")
+    a.deadline = None if a.max_hours is None else time.time() + 3600.0 * a.max_hours
     if a.extend and not a.resume:
         ap.error("--extend goes on from the runs' checkpoints: give it with --resume")
     out = Path(a.out)
