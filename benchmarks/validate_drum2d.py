@@ -25,6 +25,8 @@ sessions. --report prints the tables from the runs finished so far without runni
     python benchmarks/validate_drum2d.py                                   # Table 2.II x 3 seeds, rpm, friction
     python benchmarks/validate_drum2d.py --studies large_rpm --seeds 1     # D = 1.0 m angle probes
     python benchmarks/validate_drum2d.py --studies large --large-rpm 2     # D = 1.0 m mixing
+    python benchmarks/validate_drum2d.py --studies large --seeds 1 --workers 1 --threads 2 --max-hours 2.7
+                                           # one D = 1.0 m seed alone on both cores, stopped in time
     python benchmarks/validate_drum2d.py --report                          # tables so far
 """
 from __future__ import annotations
@@ -149,7 +151,8 @@ def run_all(a, out: Path):
 
         def options(params, study=study, key=key, by_value=by_value):
             label, v, thesis = by_value[str(params[key])]
-            o = dict(rotations=budget_of(study, thesis, a), metrics_every_s=(60.0 / params["rpm"]) / 100)
+            o = dict(rotations=budget_of(study, thesis, a), metrics_every_s=(60.0 / params["rpm"]) / 100,
+                     threads=a.threads)
             if study != "large_rpm":
                 o["stop_when"] = HeldAbove("entropy", 0.9, rotations=0.25)   # samples every 0.01 rotation
             return o
@@ -289,6 +292,9 @@ def main(argv=None):
                     help="wall-time limit of the whole campaign: runs under way stop with a checkpoint "
                          "after H hours, runs not started are left; the same command goes on")
     ap.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU cores)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="CPU threads per run (default 1: the --workers runs share the cores); "
+                         "--workers 1 --threads 2 runs one case at a time on both cores (the D = 1.0 m bed)")
     ap.add_argument("--scheduler", default=None, help="a running dask scheduler to run the cases on")
     ap.add_argument("--report", action="store_true", help="only print the tables of the finished runs")
     ap.add_argument("--plot", default=None, help="write the angle/mixing-vs-rpm plot here (png)")
