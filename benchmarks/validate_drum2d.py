@@ -270,6 +270,7 @@ def plot_rpm(rows, path: Path):
 
 
 def main(argv=None):
+    from ssf_taichi.cli import hours_arg
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--studies", nargs="*", default=DEFAULT_STUDIES, choices=list(STUDIES))
     ap.add_argument("--rpm", type=float, default=0.5, help="rotation speed of Table 2.II (thesis 0.5)")
@@ -288,7 +289,7 @@ def main(argv=None):
     ap.add_argument("--large-rpm", type=float, default=2.0, help="rpm of the D = 1.0 m mixing runs")
     ap.add_argument("--large-rotations", type=float, default=21.0, help="rotation budget at D = 1.0 m")
     ap.add_argument("--out", default="outputs/validate_drum2d_thesis")
-    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+    ap.add_argument("--max-hours", type=hours_arg, default=None, metavar="H",
                     help="wall-time limit of the whole campaign: runs under way stop with a checkpoint "
                          "after H hours, runs not started are left; the same command goes on")
     ap.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU cores)")
@@ -299,6 +300,8 @@ def main(argv=None):
     ap.add_argument("--report", action="store_true", help="only print the tables of the finished runs")
     ap.add_argument("--plot", default=None, help="write the angle/mixing-vs-rpm plot here (png)")
     a = ap.parse_args(argv)
+    if a.threads < 1:
+        ap.error(f"--threads must be >= 1; got {a.threads}")
     out = Path(a.out)
     t0 = time.perf_counter()
     if not a.report:

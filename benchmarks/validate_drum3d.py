@@ -130,6 +130,7 @@ def report(a, out: Path):
 
 
 def main(argv=None):
+    from ssf_taichi.cli import hours_arg
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     ap.add_argument("--rotations", type=float, default=5.0)
@@ -138,7 +139,7 @@ def main(argv=None):
                          "their checkpoints, e.g. the thesis' 7 rotations after 5")
     ap.add_argument("--rpm", type=float, default=2.0)
     ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+    ap.add_argument("--max-hours", type=hours_arg, default=None, metavar="H",
                     help="wall-time limit of the whole campaign: runs under way stop with a checkpoint "
                          "after H hours, runs not started are left; the same command goes on")
     ap.add_argument("--workers", type=int, default=None)
@@ -148,6 +149,8 @@ def main(argv=None):
     ap.add_argument("--out", default="outputs/validate_drum3d")
     ap.add_argument("--report", action="store_true")
     a = ap.parse_args(argv)
+    if a.threads < 1:
+        ap.error(f"--threads must be >= 1; got {a.threads}")
     out = Path(a.out)
     t0 = time.perf_counter()
     if not a.report:

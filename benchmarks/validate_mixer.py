@@ -207,6 +207,7 @@ def plot_entropy(out: Path, path: Path) -> Path:
 
 
 def main(argv=None):
+    from ssf_taichi.cli import hours_arg
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
     ap.add_argument("--rotations", type=float, default=12.0)
@@ -216,7 +217,7 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--out", default="outputs/validate_mixer")
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--max-hours", type=float, default=None, metavar="H",
+    ap.add_argument("--max-hours", type=hours_arg, default=None, metavar="H",
                     help="wall-time limit of the whole command: a case under way stops with a checkpoint "
                          "after H hours (continue with --resume), cases not started are left")
     ap.add_argument("--extend", action="store_true",
@@ -226,8 +227,6 @@ def main(argv=None):
     ap.add_argument("--plot", metavar="PNG", help="only plot the entropy of every case folder against "
                     "blade rotations (no runs)")
     a = ap.parse_args(argv)
-    if a.max_hours is not None and not a.max_hours > 0:
-        ap.error(f"--max-hours must be > 0 hours; got {a.max_hours}")
     a.deadline = None if a.max_hours is None else time.time() + 3600.0 * a.max_hours
     if a.extend and not a.resume:
         ap.error("--extend goes on from the runs' checkpoints: give it with --resume")

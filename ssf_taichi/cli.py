@@ -29,13 +29,18 @@ def _positive_int(text):
     return v
 
 
-def _hours(text):
+#: the longest --max-hours (run_scene's max_wall_s allows up to 1e9 s)
+MAX_HOURS = 1e9 / 3600.0
+
+
+def hours_arg(text):
+    """argparse type of --max-hours: a number of hours in (0, MAX_HOURS]."""
     try:
         v = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number of hours > 0, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a number of hours > 0, got {text!r}")
+        v = float("nan")
+    if not (math.isfinite(v) and 0 < v <= MAX_HOURS):
+        raise argparse.ArgumentTypeError(f"expected a number of hours in (0, {MAX_HOURS:.6g}], got {text!r}")
     return v
 
 
@@ -157,7 +162,7 @@ def _add_sweep_parser(sub) -> None:
     sw.add_argument("--extend", action="store_true",
                     help="continue runs shorter than --rotations/--duration (finished or not) from their "
                          "checkpoints instead of starting them again")
-    sw.add_argument("--max-hours", type=_hours, metavar="H",
+    sw.add_argument("--max-hours", type=hours_arg, metavar="H",
                     help="wall-time limit of the whole sweep (e.g. a batch job's): runs under way stop "
                          "with a checkpoint, runs not started by then are left; the same command goes on")
 
@@ -240,10 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--checkpoint-every", type=_float, default=None, metavar="SECONDS",
                     help="write checkpoint.npz (the complete state) every SECONDS of wall time and at "
                          "the end (default 300, or the resumed run's; 0 = never)")
-    sc.add_argument("--max-hours", type=_hours, metavar="H",
-                    help="wall-time limit (e.g. a batch job's, less a few minutes for the plots and "
-                         "movie): the run stops after H hours with a checkpoint and exit status 75; "
-                         "--resume DIR goes on")
+    sc.add_argument("--max-hours", type=hours_arg, metavar="H",
+                    help="wall-time limit counted from the start (setup and compilation included; give "
+                         "a batch job's limit less a few minutes for the plots and movie that follow): "
+                         "the run stops at the first launch of steps (at most 200) that ends after H "
+                         "hours, with a checkpoint and exit status 75; --resume DIR goes on")
     sub.add_parser("list", help="list scenes with their parameters, defaults and units")
     vf = sub.add_parser("verify", help="write the work-precision (error vs run time) report")
     vf.add_argument("--quick", action="store_true", help="a short sweep (a couple of minutes)")

@@ -45,6 +45,9 @@ class RunInterrupted(KeyboardInterrupt):
         self.signal_name = name
         self.exit_status = 128 + int(signum)
 
+    def __reduce__(self):   # picklable (a run on a dask worker or a process pool)
+        return (type(self), (self.signum,))
+
 
 #: exit status of a run stopped at its wall-time limit (sysexits.h EX_TEMPFAIL)
 WALL_TIME_EXIT_STATUS = 75
@@ -61,3 +64,7 @@ class WallTimeLimit(RunInterrupted):
         self.signal_name = "wall-time limit"
         self.exit_status = WALL_TIME_EXIT_STATUS
         self.limit_s = float(limit_s)
+        self.out_dir = out_dir
+
+    def __reduce__(self):
+        return (type(self), (self.limit_s, self.out_dir))

@@ -333,7 +333,8 @@ def run_scene(scene_name: str, overrides: dict | None = None, rotations: float |
                             "--extend with a longer length)", "holds a completed run")
         a = _resume_args(a, ck["meta"], scene)
     if a["max_wall_s"] is not None and a["checkpoint_every_s"] == 0:
-        raise SSFInputError(f"max_hours = {a['max_wall_s'] / 3600:g} h is given with checkpoint_every = 0; "
+        raise SSFInputError(f"max_hours = {a['max_wall_s'] / 3600:g} h (max_wall_s = {a['max_wall_s']:g} s) "
+                            "is given with checkpoint_every = 0; "
                             "allowed: a run that writes checkpoints (checkpoint_every > 0: the run goes on "
                             "from its checkpoint after the limit)")
     a["deadline"] = None if a["max_wall_s"] is None else t_call + a["max_wall_s"]
@@ -541,6 +542,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
     stopped_whole = [False]   # stopped by a signal between launches: the state can be checkpointed
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
     restoring = False   # while the checkpoint goes in: a failure then leaves the folder as it was
+    ended_by_rule = False   # a resumed run whose stop rule already holds at its last sample
     try:
         if ck is None:
             sample_metrics()
@@ -562,8 +564,12 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                 if f not in frames_w.frames:
                     f.unlink()
             if stop_when is not None:   # a stateful rule (sweep.HeldAbove) sees the rows before the resume
+                fired = False
                 for row in writer.rows:
-                    stop_when(row)
+                    fired = bool(stop_when(row))
+                # it holds at the last sample (a checkpoint from before the rule was asked there):
+                # the run ends where an uninterrupted one did; --extend takes it on past that
+                ended_by_rule = fired and not a["extend"]
             log(f"resumed at step {sim.step_count} (t = {sim.t:.6g} s) from {out / 'checkpoint.npz'}")
             if a["extend"] and ck["run_state"].get("stopped_early"):
                 log(f"warning: its stop rule had ended this run at t = {sim.t:.6g} s; --extend takes it on past that")
@@ -581,7 +587,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         def over_time():
             return deadline is not None and time.monotonic() >= deadline
 
-        while done < n_steps:
+        if ended_by_rule:
+            summary["stopped_early"] = True
+        while done < n_steps and not ended_by_rule:
             # chunks end at multiples of metric_every (also after a resume from inside a chunk)
             nxt = min(n_steps, (done // metric_every + 1) * metric_every)
             t0, w0 = time.perf_counter(), writer_s[0]
@@ -589,6 +597,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             t_wall += time.perf_counter() - t0 - (writer_s[0] - w0)
             done = sim.step_count
             bar.update(done)
+            # a stop (signal, wall-time limit) at a sample comes before the stop rule is asked
+            # there: the resume asks it again on that sample (ended_by_rule above)
             if done < n_steps and stop.pending:
                 stopped_whole[0] = True
                 stop.raise_pending()

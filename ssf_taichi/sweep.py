@@ -201,15 +201,15 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
     # one CPU thread per run, passed to the run (not set in os.environ: a sweep run in-process
     # must not leave the caller's later Taichi runtimes with one thread)
     kw = {"threads": 1, **(extra or {})}
-    if deadline is not None:
-        left = float(deadline) - time.time()
-        if left <= 0:
-            return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit (--max-hours) "
-                        "was reached before this run started; the same command starts it")
-        kw["max_wall_s"] = left
     out = Path(out)
     t0 = time.perf_counter()
     with _RUN_LOCK:
+        if deadline is not None:   # asked once the run holds the process (runs queue on the lock)
+            left = float(deadline) - time.time()
+            if left <= 0:
+                return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit "
+                            "(--max-hours) was reached before this run started; the same command starts it")
+            kw["max_wall_s"] = min(left, 1e9)
         out.mkdir(parents=True, exist_ok=True)
         saved = sys.argv
         # summary.json's `command`: the equivalent single run, re-runnable as written
@@ -379,7 +379,7 @@ class _Bar:
 
     def update(self, row: dict):
         self.done += 1
-        self.failed += row["status"] != "completed"
+        self.failed += row["status"] != "completed" and not stopped_by_time(row)
         if self._rich is not None:
             self._rich.update(self._task, completed=self.done,
                               info=f"{self.failed} failed" if self.failed else "")
@@ -416,7 +416,8 @@ def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = N
     if max_hours is not None:
         if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
             raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
-        jobs = [dict(j, deadline=time.time() + 3600.0 * max_hours) for j in jobs]
+        end = time.time() + 3600.0 * max_hours
+        jobs = [dict(j, deadline=min(end, j["deadline"]) if j.get("deadline") is not None else end) for j in jobs]
     client, cluster = (None, None)
     address = scheduler
     if address is None:
@@ -462,6 +463,8 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
         if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
             raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
         deadline = time.time() + 3600.0 * max_hours if deadline is None else min(deadline, time.time() + 3600.0 * max_hours)
+    if deadline is not None and not (isinstance(deadline, (int, float)) and math.isfinite(deadline)):
+        raise SSFInputError(f"deadline must be a finite time.time() value in seconds; got {deadline!r}")
     fixed = dict(fixed or {})
     specs = plan(scene, grid, fixed, seeds, first_seed)
     out = Path(out_dir) if out_dir else default_out_dir(scene, grid, fixed, seeds, rotations, duration_s)

@@ -87,7 +87,7 @@ BAD_CLI = [
     (["--set", "init_file=missing.csv"], "init_file = 'missing.csv' does not exist"),
     (["--set", "init_file=grains.dat"], "has an unsupported type"),
     (["--extend", "--rotations", "2"], "--extend needs --resume DIR"),
-    (["--max-hours", "1", "--checkpoint-every", "0"], "max_hours = 1 h is given with checkpoint_every = 0"),
+    (["--max-hours", "1", "--checkpoint-every", "0"], "max_hours = 1 h (max_wall_s = 3600 s) is given with checkpoint_every = 0"),
 ]
 
 
@@ -112,6 +112,8 @@ def test_bad_cli_input_exits_2_with_one_line(capsys, isolated, extra, needle):
     (["--max-hours", "0"], "--max-hours"),
     (["--max-hours", "nan"], "--max-hours"),
     (["--max-hours", "-2"], "--max-hours"),
+    (["--max-hours", "inf"], "--max-hours"),
+    (["--max-hours", "1e6"], "--max-hours"),
 ])
 def test_bad_option_values_are_usage_errors(capsys, isolated, extra, needle):
     code, out, err = _cli(capsys, ["scene", "drum2d", *extra, "--out", str(isolated / "o")])
@@ -284,7 +286,7 @@ BAD_API = [
     (dict(extend=1, resume=True, out_dir="o", rotations=2.0), "extend = 1 is not allowed"),
     (dict(max_wall_s=0.0), "max_wall_s = 0 is out of range"),
     (dict(max_wall_s=float("nan")), "max_wall_s = nan is not a finite number"),
-    (dict(max_wall_s=60.0, checkpoint_every_s=0.0), "max_hours = 0.0166667 h is given with checkpoint_every = 0"),
+    (dict(max_wall_s=60.0, checkpoint_every_s=0.0), "max_wall_s = 60 s) is given with checkpoint_every = 0"),
 ]
 
 
@@ -597,6 +599,25 @@ def test_max_hours_stops_with_a_checkpoint_and_resume_finishes_the_run(capsys, i
     s = json.loads((out / "summary.json").read_text())
     assert s["status"] == "completed" and s["steps"] == ref["steps"] and len(s["resumed"]) == 1
     assert (out / "metrics.csv").read_text() == (isolated / "ref" / "metrics.csv").read_text()
+
+
+def test_resumed_run_ends_where_its_stop_rule_already_holds(isolated):
+    """A run stopped (here by its wall-time limit) at a sample where its stop rule holds ends
+    there on --resume, as the uninterrupted run would have, instead of running on to the next
+    sample; `extend` still takes such a run on."""
+    from ssf_taichi import checkpoint
+    from ssf_taichi.errors import WallTimeLimit
+    from ssf_taichi.run import run_scene
+    from ssf_taichi.sweep import HeldAbove
+    out = isolated / "r"
+    kw = dict(progress=False, log=lambda s: None)
+    with pytest.raises(WallTimeLimit):
+        run_scene(PROBE, duration_s=0.002, out_dir=str(out), frames=0, movie="none", max_wall_s=1e-9, **kw)
+    step0 = checkpoint.load(out / checkpoint.FILE_NAME)["meta"]["step"]
+    always = HeldAbove("kinetic_energy_J", -1.0, rotations=None, seconds=0.0)   # holds at every sample
+    s = run_scene(PROBE, out_dir=str(out), resume=True, stop_when=always, **kw)
+    assert s["status"] == "completed" and s.get("stopped_early") is True
+    assert s["steps"] == step0, (s["steps"], step0)
 
 
 def test_sweep_max_hours_leaves_runs_to_the_same_command(capsys, tmp_path, ssf_cache, monkeypatch):
