@@ -12,7 +12,9 @@ its metrics.csv, which a running run writes more often than its checkpoints) and
   by its file time), error (for a failed run).
 `folder_status(path) -> list[dict]`: one run folder, a sweep folder (its runs/<name>/), or a
 folder of such folders (e.g. the validation scripts' outputs/validate_drum3d/<case>/runs/...),
-every run folder found below `path` at most three levels down, in name order.
+every run folder found below `path` at most three levels down, in name order, and, for every
+sweep folder there (sweep.csv), a row with status 'not started' for each run its wall-time
+limit (--max-hours) left unstarted (no folder yet; the same sweep command starts it).
 `format_rows(rows) -> str`: the table the command prints.
 A path without any run folder is an SSFInputError naming it.
 """
@@ -101,16 +103,48 @@ def _run_folders(path: Path, depth: int = 3) -> list[Path]:
     return found
 
 
+def _sweep_folders(path: Path, depth: int = 3) -> list[Path]:
+    if (path / "sweep.csv").is_file():
+        return [path]
+    if depth == 0 or not path.is_dir() or (path / SUMMARY).is_file():
+        return []
+    from .sweep import set_aside
+    found = []
+    for sub in sorted(p for p in path.iterdir() if p.is_dir() and not set_aside(p.name)):
+        found += _sweep_folders(sub, depth - 1)
+    return found
+
+
+def _not_started(sweep: Path) -> list[dict]:
+    """Rows for the runs of a sweep folder that its sweep.csv lists as not started (no folder)."""
+    from .sweep import NOT_STARTED
+    try:
+        scene = json.loads((sweep / "sweep.json").read_text()).get("scene")
+    except (OSError, ValueError):
+        scene = None
+    out = []
+    with open(sweep / "sweep.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            folder = sweep / "runs" / (row.get("run") or "")
+            if row.get("status") == NOT_STARTED and row.get("run") and not (folder / SUMMARY).is_file():
+                out.append(dict(run=str(folder), scene=Path(str(scene)).stem if scene else "-",
+                                status=NOT_STARTED, simulated_s=None, planned_s=None, rotations_done=None,
+                                rotations_planned=None, fraction=None, dem_wall_s=None, rate=None,
+                                eta_s=None, checkpoint_age_s=None, stopped_early=False, error=None))
+    return out
+
+
 def folder_status(path) -> list[dict]:
     path = Path(path)
     if not path.exists():
         raise SSFInputError(f"status: {path} does not exist; allowed: a run folder, a sweep folder or a "
                             "folder of them")
-    folders = _run_folders(path)
-    if not folders:
+    rows = [run_status(f) for f in _run_folders(path)]
+    rows += [r for sw in _sweep_folders(path) for r in _not_started(sw)]
+    if not rows:
         raise SSFInputError(f"status: {path} holds no run folder (a folder with {SUMMARY}) within three "
                             "levels; allowed: a run folder, a sweep folder or a folder of them")
-    return [run_status(f) for f in folders]
+    return sorted(rows, key=lambda r: r["run"])
 
 
 def _dur(s) -> str:
@@ -132,6 +166,10 @@ def format_rows(rows: list, root=None) -> str:
             name = str(Path(name).relative_to(root))
         def num(v, spec):
             return "-" if v is None else format(v, spec)
+        if r["status"] == "not started":
+            out.append(f"{name}: {r['scene']} not started (left by the sweep's --max-hours limit; the same "
+                       "command starts it)")
+            continue
         if r["rotations_planned"]:
             where = f"{num(r['rotations_done'], '.2f')} / {r['rotations_planned']:.3g} rotations"
         else:

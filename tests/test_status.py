@@ -83,6 +83,17 @@ def test_status_of_a_folder_of_sweeps_and_the_cli(tmp_path, capsys):
     assert "2 runs: 1 completed, 1 running" in out
     assert main(["status", str(root), "--json"]) == 0
     assert len(json.loads(capsys.readouterr().out)) == 2
+    # a sweep's wall-time limit left a run unstarted: listed from its sweep.csv, without a folder
+    (root / "straight" / "sweep.csv").write_text("run,baffles,seed,status\n"
+                                                 "baffles=straight_seed0,straight,0,completed\n"
+                                                 "baffles=straight_seed1,straight,1,not started\n")
+    (root / "straight" / "sweep.json").write_text(json.dumps(dict(scene="drum3d")))
+    rows = folder_status(root)
+    assert [r["status"] for r in rows] == ["running", "completed", "not started"]
+    assert main(["status", str(root)]) == 0
+    out = capsys.readouterr().out
+    assert "straight/runs/baffles=straight_seed1: drum3d not started (left by the sweep's --max-hours" in out, out
+    assert "3 runs: 1 completed, 1 not started, 1 running" in out, out
     (tmp_path / "empty" / "a" / "b" / "c").mkdir(parents=True)
     _run(tmp_path / "empty" / "a" / "b" / "c" / "run", "running")   # four levels down: not looked for
     with pytest.raises(SSFInputError, match="holds no run folder"):
