@@ -91,27 +91,17 @@ def run_status(folder) -> dict:
                 stopped_early=bool(s.get("stopped_early")), error=s.get("error"))
 
 
-def _run_folders(path: Path, depth: int = 3) -> list[Path]:
-    if (path / SUMMARY).is_file():
-        return [path]
-    if depth == 0 or not path.is_dir():
-        return []
-    found = []
-    from .sweep import set_aside
-    for sub in sorted(p for p in path.iterdir() if p.is_dir() and not set_aside(p.name)):
-        found += _run_folders(sub, depth - 1)
-    return found
-
-
-def _sweep_folders(path: Path, depth: int = 3) -> list[Path]:
-    if (path / "sweep.csv").is_file():
+def _find(path: Path, marker: str, depth: int = 3) -> list[Path]:
+    """Folders holding `marker` at `path` or up to `depth` levels below it, in name order; the
+    walk does not enter run folders (summary.json) or runs set aside (.previous)."""
+    if (path / marker).is_file():
         return [path]
     if depth == 0 or not path.is_dir() or (path / SUMMARY).is_file():
         return []
     from .sweep import set_aside
     found = []
     for sub in sorted(p for p in path.iterdir() if p.is_dir() and not set_aside(p.name)):
-        found += _sweep_folders(sub, depth - 1)
+        found += _find(sub, marker, depth - 1)
     return found
 
 
@@ -139,8 +129,8 @@ def folder_status(path) -> list[dict]:
     if not path.exists():
         raise SSFInputError(f"status: {path} does not exist; allowed: a run folder, a sweep folder or a "
                             "folder of them")
-    rows = [run_status(f) for f in _run_folders(path)]
-    rows += [r for sw in _sweep_folders(path) for r in _not_started(sw)]
+    rows = [run_status(f) for f in _find(path, SUMMARY)]
+    rows += [r for sw in _find(path, "sweep.csv") for r in _not_started(sw)]
     if not rows:
         raise SSFInputError(f"status: {path} holds no run folder (a folder with {SUMMARY}) within three "
                             "levels; allowed: a run folder, a sweep folder or a folder of them")

@@ -409,15 +409,25 @@ def _client(scheduler, workers):
     return Client(cluster), cluster
 
 
+def _deadline(max_hours, deadline=None):
+    """The earlier of `deadline` (time.time() seconds) and `max_hours` from now (None: no limit);
+    SSFInputError for a max_hours that is not a number of hours > 0 or a deadline that is not finite."""
+    if max_hours is not None:
+        if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
+            raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
+        end = time.time() + 3600.0 * max_hours
+        deadline = end if deadline is None else min(deadline, end)
+    if deadline is not None and not (isinstance(deadline, (int, float)) and math.isfinite(deadline)):
+        raise SSFInputError(f"deadline must be a finite time.time() value in seconds; got {deadline!r}")
+    return deadline
+
+
 def run_sweeps(jobs: list, workers: int | None = None, scheduler: str | None = None,
                max_hours: float | None = None) -> list:
     """Several sweeps (run_sweep keyword dicts) on one cluster; `max_hours`: one wall-time limit
     for all of them (run_sweep's), from this call."""
     if max_hours is not None:
-        if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
-            raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
-        end = time.time() + 3600.0 * max_hours
-        jobs = [dict(j, deadline=min(end, j["deadline"]) if j.get("deadline") is not None else end) for j in jobs]
+        jobs = [dict(j, deadline=_deadline(max_hours, j.get("deadline"))) for j in jobs]
     client, cluster = (None, None)
     address = scheduler
     if address is None:
@@ -459,12 +469,7 @@ def run_sweep(scene: str, grid: dict, fixed: dict | None = None, seeds: int = 1,
         raise SSFInputError("give either --rotations or --duration, not both")
     if workers is not None and workers < 1:
         raise SSFInputError(f"--workers must be >= 1; got {workers}")
-    if max_hours is not None:
-        if not (isinstance(max_hours, (int, float)) and math.isfinite(max_hours) and max_hours > 0):
-            raise SSFInputError(f"--max-hours must be a number of hours > 0; got {max_hours!r}")
-        deadline = time.time() + 3600.0 * max_hours if deadline is None else min(deadline, time.time() + 3600.0 * max_hours)
-    if deadline is not None and not (isinstance(deadline, (int, float)) and math.isfinite(deadline)):
-        raise SSFInputError(f"deadline must be a finite time.time() value in seconds; got {deadline!r}")
+    deadline = _deadline(max_hours, deadline)
     fixed = dict(fixed or {})
     specs = plan(scene, grid, fixed, seeds, first_seed)
     out = Path(out_dir) if out_dir else default_out_dir(scene, grid, fixed, seeds, rotations, duration_s)
