@@ -2,7 +2,7 @@
 
     python benchmarks/peer_lammps.py                        # 36k bed, 2000 steps, 1 and 2 cores
     python benchmarks/peer_lammps.py --n 4000 --steps 300 --repeats 1      # quick check
-    python benchmarks/peer_lammps.py --precision f32 --cores 2 --json peer.json --keep peer_run
+    python benchmarks/peer_lammps.py --precision f64 f32 --cores 2 --json peer.json --keep peer_run
     python benchmarks/peer_lammps.py --kernel parallel      # force our multi-threaded step kernel
 
 What it measures:
@@ -15,7 +15,7 @@ What it measures:
    timed loop (LAMMPS: the "Loop time" of its log; ours: sim.advance(steps) up to
    taichi.sync(), JIT compilation excluded, guards included as in a real run). At each core
    count: LAMMPS `mpirun -np P` (OMP_NUM_THREADS=1) and ours in a fresh Python process with
-   runtime.init("cpu", precision, cpu_threads=P); repeats alternate LAMMPS, ours, LAMMPS, ...
+   runtime.init("cpu", precision, cpu_threads=P); repeats alternate LAMMPS, ours (each --precision), LAMMPS, ...
    Sanity line: mean height, kinetic energy and per-grain position difference of the two
    codes after the same number of steps.
 2. Restitution cross-check: two grains head-on at 0.1 m/s, no gravity, same dt; e from
@@ -229,12 +229,18 @@ def restitution_lammps(lmp: str, work: Path, dt: float, m: float, d: float, step
 
 
 # -- driver ---------------------------------------------------------------------------------
+def ours_label(precision: str, precisions) -> str:
+    """Our code's label in the table: 'ssf_taichi', or 'ssf_taichi f32' when several precisions run."""
+    return "ssf_taichi" if len(precisions) == 1 else f"ssf_taichi {precision}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=36000, help="grains in the bed")
     ap.add_argument("--steps", type=int, default=2000, help="timed steps per measurement")
     ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--precision", default="f64", choices=("f64", "f32"))
+    ap.add_argument("--precision", nargs="+", default=["f64"], choices=("f64", "f32"),
+                    help="our precision(s); with two, both are timed in the same alternation")
     ap.add_argument("--cores", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--kernel", default="auto", choices=("auto",) + KERNELS,
                     help="our step kernel (auto: the engine's choice for the size and cores)")
@@ -261,7 +267,7 @@ def main(argv=None):
     x = np.stack([b["x"], b["y"], b["z"]], 1)
     v = np.stack([b["vx"], b["vy"], b["vz"]], 1)
     print(f"bed: N={n} width={width:.4g} m height={x[:, 2].max():.4g} m dt={dt:.4g} s "
-          f"steps={a.steps} (+{WARM_STEPS} warm-up) precision={a.precision} work={work}")
+          f"steps={a.steps} (+{WARM_STEPS} warm-up) precision={' '.join(a.precision)} work={work}")
     if lmp:
         lo = (-width / 2 - d, -width / 2 - d, -d)
         hi = (width / 2 + d, width / 2 + d, x[:, 2].max() + 5 * d)
@@ -287,38 +293,41 @@ def main(argv=None):
                 if r == 0:
                     xl = np.loadtxt(work / "final.dump", skiprows=9)[:, 1:4]
                     sanity[("LAMMPS", cores)] = dict(zmean=zm, ke=ke, atoms=int(atoms), x=xl)
-            res = run_worker(dict(mode="time", bed=str(work / "bed.npz"), width=width, dt=dt,
-                                  steps=a.steps, precision=a.precision, cores=cores, kernel=a.kernel,
-                                  final=str(work / "ours_final.npy")), work)
-            rows.append(dict(code="ssf_taichi", cores=cores, repeat=r, seconds=res["seconds"],
-                             particle_steps_per_s=n * a.steps / res["seconds"], kernel=res["kernel"]))
-            if r == 0:
-                sanity[("ssf_taichi", cores)] = dict(zmean=res["zmean"], ke=res["ke"], atoms=n,
-                                                     x=np.load(work / "ours_final.npy"))
+            for prec in a.precision:
+                res = run_worker(dict(mode="time", bed=str(work / "bed.npz"), width=width, dt=dt,
+                                      steps=a.steps, precision=prec, cores=cores, kernel=a.kernel,
+                                      final=str(work / "ours_final.npy")), work)
+                code = ours_label(prec, a.precision)
+                rows.append(dict(code=code, precision=prec, cores=cores, repeat=r, seconds=res["seconds"],
+                                 particle_steps_per_s=n * a.steps / res["seconds"], kernel=res["kernel"]))
+                if r == 0:
+                    sanity[(code, cores)] = dict(zmean=res["zmean"], ke=res["ke"], atoms=n,
+                                                 x=np.load(work / "ours_final.npy"))
 
-    print(f"\n{'code':<11} {'cores':>5} {'best p-steps/s':>15} {'ours/LAMMPS':>12}   all repeats")
+    codes = ["LAMMPS"] + [ours_label(p, a.precision) for p in a.precision]
+    print(f"\n{'code':<15} {'cores':>5} {'best p-steps/s':>15} {'ours/LAMMPS':>12}   all repeats")
     best = {}
     for cores in a.cores:
-        for code in ("LAMMPS", "ssf_taichi"):
+        for code in codes:
             rs = [r for r in rows if r["code"] == code and r["cores"] == cores]
             if not rs:
                 continue
             best[(code, cores)] = max(r["particle_steps_per_s"] for r in rs)
             ratio = (f"{best[(code, cores)] / best[('LAMMPS', cores)]:.3g}"
-                     if code == "ssf_taichi" and ("LAMMPS", cores) in best else "")
-            kernel = f"  ({rs[0]['kernel']} kernel)" if code == "ssf_taichi" else ""
-            print(f"{code:<11} {cores:>5} {best[(code, cores)]:>15.4g} {ratio:>12}   "
+                     if code != "LAMMPS" and ("LAMMPS", cores) in best else "")
+            kernel = f"  ({rs[0]['kernel']} kernel)" if code != "LAMMPS" else ""
+            print(f"{code:<15} {cores:>5} {best[(code, cores)]:>15.4g} {ratio:>12}   "
                   + " ".join(f"{r['particle_steps_per_s']:.4g}" for r in rs) + kernel)
     print("\nsanity after the same steps (mean height m, kinetic energy J, grain positions):")
     for cores in a.cores:
-        for code in ("LAMMPS", "ssf_taichi"):
+        for code in codes:
             s = sanity.get((code, cores))
             if s:
                 extra = ""
-                if code == "ssf_taichi" and ("LAMMPS", cores) in sanity:
+                if code != "LAMMPS" and ("LAMMPS", cores) in sanity:
                     dx = np.linalg.norm(s["x"] - sanity[("LAMMPS", cores)]["x"], axis=1) / d
                     extra = f"  |x_ours - x_LAMMPS|/d: rms {np.sqrt((dx ** 2).mean()):.3g} max {dx.max():.3g}"
-                print(f"  {code:<11} np={cores}: z_mean {s['zmean']:.6g}  KE {s['ke']:.4g}  "
+                print(f"  {code:<15} np={cores}: z_mean {s['zmean']:.6g}  KE {s['ke']:.4g}  "
                       f"grains {s['atoms']}{extra}")
     z0 = x[:, 2].mean()
     print(f"  initial z_mean {z0:.6g}")
@@ -326,11 +335,11 @@ def main(argv=None):
     # restitution cross-check
     t_n = math.pi / math.sqrt(WHEAT.k_n / (m / 2) - (WHEAT.eta_n / m) ** 2)
     pair_steps = int(math.ceil((0.01 * d / APPROACH + 2 * t_n) / dt))
-    e_ours = run_worker(dict(mode="restitution", precision=a.precision, cores=1, dt=dt,
+    e_ours = run_worker(dict(mode="restitution", precision=a.precision[0], cores=1, dt=dt,
                              pair_steps=pair_steps), work)
     e_lmp = restitution_lammps(lmp, work, dt, m, d, pair_steps) if lmp else None
     e_an = restitution(WHEAT.k_n, WHEAT.eta_n, m / 2)
-    print(f"\nrestitution, head-on pair at {APPROACH} m/s, dt={dt:.4g} s: analytic {e_an:.5f}  "
+    print(f"\nrestitution ({a.precision[0]}), head-on pair at {APPROACH} m/s, dt={dt:.4g} s: analytic {e_an:.5f}  "
           f"LAMMPS {'skipped' if e_lmp is None else f'{e_lmp:.5f}'}  ours(predicted, default) "
           f"{e_ours['predicted']:.5f}  ours(lagged) {e_ours['lagged']:.5f}")
     print("\n" + MODEL_NOTES)

@@ -233,6 +233,7 @@ class Simulation:
         self.step_count = 0
         self.t0 = 0.0
         self.positions_version = 0
+        self.reorders = 0           # memory reorderings done by this Simulation (reorder.py)
         self.last_diag = None
         self.energy_limit_J = energy_limit_J if energy_limit_J else self._default_energy_limit()
         self.integrator = integrator if integrator is not None else LeapFrog()
@@ -599,6 +600,7 @@ class Simulation:
         permute(n, perm, self.s.grain_fields())
         self.order = perm if self.order is None else self.order[perm]
         self.positions_version += 1
+        self.reorders += 1
         self.nl.invalidate()
         return True
 

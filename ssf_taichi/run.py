@@ -293,6 +293,18 @@ def _memory_check(scene, params, est: dict) -> dict:
     return resources.check_fits(est["total_bytes"], what, advice)
 
 
+def engine_counters(sim, start: tuple) -> dict:
+    """What the engine did over this process's share of a run, from `start` = (step, list builds,
+    reorderings) when stepping began: steps, Verlet list builds (docs/model.md 1.7; each costs a
+    few steps, and a launch of the partitioned kernel ends at each), builds per 1000 steps, and
+    memory reorderings (reorder.py). A resumed run counts from its resume."""
+    steps = sim.step_count - start[0]
+    builds = int(sim.nl.builds[None]) - start[1]
+    return dict(steps=steps, neighbour_builds=builds,
+                neighbour_builds_per_1000_steps=(1000.0 * builds / steps) if steps > 0 else None,
+                reorders=sim.reorders - start[2])
+
+
 def run_scene(scene_name: str, overrides: dict | None = None, rotations: float | None = None,
               duration_s: float | None = None, out_dir: str | Path | None = None,
               frames: int | None = None, movie: str = "mp4", live: bool = False,
@@ -397,6 +409,9 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
         w = busy_cores_warning(sim.kernel, runtime.current()["threads"] or 1,
                                running_elsewhere() if sim.kernel == "partitioned" else None,
                                os.cpu_count() or 1)
+        if w:
+            warnings_.append(w)
+        w = runtime.f32_motion_warning(model.lo, model.hi, sim.dt)
         if w:
             warnings_.append(w)
         est.update(resources.dem_time(model.n_grains, model.n_geometry, est["steps"], sim.kernel,
@@ -539,6 +554,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
 
     error = None
     compile_s = None
+    counters0 = None
     stopped_whole = [False]   # stopped by a signal between launches: the state can be checkpointed
     bar = RunProgress(n_steps, sim.n, enabled=a["progress"])
     restoring = False   # while the checkpoint goes in: a failure then leaves the folder as it was
@@ -580,6 +596,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             sim.schedule.add(EverySteps(frame_every if n_frames > 1 else metric_every),
                              timed(sample_frame), name="frames")
         done = sim.step_count
+        counters0 = (done, int(sim.nl.builds[None]), sim.reorders)   # this process's share of the run
         last_ck = time.monotonic()
         stop.deferred = True     # a stop signal now ends the run after the current launch
         deadline = a["deadline"]
@@ -653,6 +670,8 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                        steps_per_s=(sim.step_count / t_wall) if t_wall > 0 else None,
                        simulated_time_s=sim.t, movie=str(movie_path.name) if movie_path else None,
                        frames_written=frames_w.n_frames)
+        if counters0 is not None:
+            summary["engine_counters"] = engine_counters(sim, counters0)
         try:
             summary["results"].update(analysis.finish())
         except Exception as exc:  # analysis of a partial run must not hide the run's own error

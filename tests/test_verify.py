@@ -63,6 +63,6 @@ def test_runs_record_steps_and_wall_time(smoke_report):
 
 def test_registry_and_unknown_case(tmp_path):
     from ssf_taichi.errors import SSFInputError
-    assert {"guards", "collision", "integrator", "friction", "stiffness", "heat", "water"} <= set(CASES)
+    assert {"guards", "collision", "integrator", "friction", "stiffness", "precision", "heat", "water"} <= set(CASES)
     with pytest.raises(SSFInputError, match="unknown verify case"):
         run_verify(smoke=True, out_dir=tmp_path, cases=["nope"], log=lambda s: None)

@@ -17,6 +17,7 @@ Case families, one file each, registering themselves in `common.CASES`:
   integrator.py  lagged vs predicted damping velocity (accuracy, cost, stability),
   friction.py    tangential viscous friction stability of a touching spinning cluster,
   stiffness.py   settled bed and drum mixing at k_n x1, x4, x16 (full: x64),
+  precision.py   the DEM state in float32 against float64 (free flight, collisions, drum),
   bonds.py       breaking time of a bond pulled at constant speed against dt,
   darcy.py       gas pressure solver: Jacobi vs AMG-CG, true error vs wall time and work, M = 16-256,
   modules.py     heat exchange against the heat step and precision; water balance over a long
@@ -35,7 +36,7 @@ from datetime import datetime
 from pathlib import Path
 
 from .common import CASES, CaseSkipped, VerifyContext
-from . import bonds, collisions, darcy, friction, guards, integrator, modules, stiffness, twophase  # noqa: F401  (register cases)
+from . import bonds, collisions, darcy, friction, guards, integrator, modules, precision, stiffness, twophase  # noqa: F401  (register cases)
 from .report import write_report
 
 __all__ = ["run_verify", "CASES", "default_out_dir"]

@@ -48,12 +48,15 @@ def bed_metrics(model) -> dict:
                 contacts_per_grain=float((2 * len(pairs) + len(walls)) / n))
 
 
-def run_drum(ctx, scale: float, seed: int, rotations: float, samples: int) -> dict:
+def run_drum(ctx, scale: float, seed: int, rotations: float, samples: int, rpm: float = RPM) -> dict:
+    """One settled drum2d bed (D, FILL) turned at `rpm` for `rotations`: the entropy curve at
+    `samples` + 1 marks, wall time of the turning (JIT excluded), and the grains' mean
+    displacement over it (m)."""
     import taichi as ti
     from ..engine import Simulation
     from ..scene import Context, load_scene, resolve_params
     scene = load_scene("drum2d")
-    p = resolve_params(scene, {"diameter": D, "fill": FILL, "rpm": RPM, "stiffness_scale": scale})
+    p = resolve_params(scene, {"diameter": D, "fill": FILL, "rpm": rpm, "stiffness_scale": scale})
     t0 = time.perf_counter()
     setup = scene.build(p, Context(seed=seed, arch=ctx.arch, log=lambda s: None))
     settle_s = time.perf_counter() - t0
@@ -66,6 +69,7 @@ def run_drum(ctx, scale: float, seed: int, rotations: float, samples: int) -> di
     sim.warmup()
     sim.check()
     rot, S, wall = [], [], 0.0
+    x0 = sim.state()["x"]
     for k, m in enumerate(marks):
         if k:
             ti.sync()
@@ -77,7 +81,9 @@ def run_drum(ctx, scale: float, seed: int, rotations: float, samples: int) -> di
         rot.append(sim.t * abs(setup.omega) / (2 * np.pi))
         # cells fixed to the drum's box (not to the grains' extent, which shifts every sample)
         S.append(float(entropy_of_mixing(st["x"], st["tag"], cell, origin=(-D / 2, -D / 2))))
-    return dict(model=model, scale=scale, seed=seed, dt_s=sim.dt, steps=sim.step_count, wall_s=wall, settle_s=settle_s,
+    disp = float(np.linalg.norm(st["x"] - x0, axis=1).mean())
+    return dict(model=model, scale=scale, seed=seed, rpm=rpm, dt_s=sim.dt, steps=sim.step_count, wall_s=wall,
+                settle_s=settle_s, mean_displacement_m=disp,
                 n=sim.n, k_n=model.material.k_n, eta_n=model.material.eta_n, bed=bed,
                 rotations=rot, entropy=S, cell_size_m=cell)
 
