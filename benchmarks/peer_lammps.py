@@ -258,6 +258,7 @@ def main(argv=None):
     if not a.keep:
         atexit.register(shutil.rmtree, work, True)
     lmp = lmp_binary(a.lmp)
+    a.precision = list(dict.fromkeys(a.precision))     # each precision once; the order of repeats rotates
 
     bed = run_worker(dict(mode="bed", n=a.n, precision="f64", cores=max(a.cores),
                           out=str(work / "bed.npz")), work)
@@ -293,7 +294,7 @@ def main(argv=None):
                 if r == 0:
                     xl = np.loadtxt(work / "final.dump", skiprows=9)[:, 1:4]
                     sanity[("LAMMPS", cores)] = dict(zmean=zm, ke=ke, atoms=int(atoms), x=xl)
-            for prec in a.precision:
+            for prec in a.precision[r % len(a.precision):] + a.precision[:r % len(a.precision)]:
                 res = run_worker(dict(mode="time", bed=str(work / "bed.npz"), width=width, dt=dt,
                                       steps=a.steps, precision=prec, cores=cores, kernel=a.kernel,
                                       final=str(work / "ours_final.npy")), work)
@@ -349,7 +350,8 @@ def main(argv=None):
                            best={f"{c}/np{k}": v for (c, k), v in best.items()},
                            sanity={f"{c}/np{k}": {q: s[q] for q in ("zmean", "ke", "atoms")}
                                    for (c, k), s in sanity.items()},
-                           restitution=dict(analytic=e_an, lammps=e_lmp, **e_ours)), f, indent=2)
+                           restitution=dict(analytic=e_an, lammps=e_lmp, precision=a.precision[0], **e_ours)),
+                      f, indent=2)
 
 
 if __name__ == "__main__":

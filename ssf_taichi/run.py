@@ -297,10 +297,10 @@ def engine_counters(sim, start: tuple) -> dict:
     """What the engine did over this process's share of a run, from `start` = (step, list builds,
     reorderings) when stepping began: steps, Verlet list builds (docs/model.md 1.7; each costs a
     few steps, and a launch of the partitioned kernel ends at each), builds per 1000 steps, and
-    memory reorderings (reorder.py). A resumed run counts from its resume."""
+    memory reorderings (reorder.py). A resumed run counts from its resume (`from_step`)."""
     steps = sim.step_count - start[0]
     builds = int(sim.nl.builds[None]) - start[1]
-    return dict(steps=steps, neighbour_builds=builds,
+    return dict(from_step=int(start[0]), steps=steps, neighbour_builds=builds,
                 neighbour_builds_per_1000_steps=(1000.0 * builds / steps) if steps > 0 else None,
                 reorders=sim.reorders - start[2])
 
@@ -411,7 +411,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                                os.cpu_count() or 1)
         if w:
             warnings_.append(w)
-        w = runtime.f32_motion_warning(model.lo, model.hi, sim.dt)
+        w = None if sim.frozen else runtime.f32_motion_warning(model.lo, model.hi, sim.dt)
         if w:
             warnings_.append(w)
         est.update(resources.dem_time(model.n_grains, model.n_geometry, est["steps"], sim.kernel,
@@ -671,7 +671,10 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
                        simulated_time_s=sim.t, movie=str(movie_path.name) if movie_path else None,
                        frames_written=frames_w.n_frames)
         if counters0 is not None:
-            summary["engine_counters"] = engine_counters(sim, counters0)
+            try:
+                summary["engine_counters"] = engine_counters(sim, counters0)
+            except Exception as exc:  # a failed backend must not keep the failure out of summary.json
+                summary["engine_counters_error"] = repr(exc)
         try:
             summary["results"].update(analysis.finish())
         except Exception as exc:  # analysis of a partial run must not hide the run's own error

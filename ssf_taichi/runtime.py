@@ -96,16 +96,23 @@ def current() -> dict:
     return dict(_state)
 
 
+def f32_frozen_speed(distance: float, dt: float) -> float:
+    """Speed (m/s) below which a float32 coordinate of magnitude `distance` (m) does not change in
+    a step dt (s): u / (2 dt), u = ulp(distance) (verify case 'precision')."""
+    import numpy as np
+    return float(np.spacing(np.float32(abs(distance)))) / (2 * dt)
+
+
 def f32_motion_warning(lo, hi, dt: float) -> str | None:
-    """The float32 warning of a run (None in float64): positions at the far edge of the grid box
-    lo..hi (m) are multiples of u = ulp(|x|), so a grain there slower than u / (2 dt) (m/s) does
-    not move in a step, and a faster one moves up to u / (2 v dt) wrong: 5 % at 20 times that speed
-    (verify case 'precision')."""
+    """The float32 warning of a run (None in float64): coordinates at the far edge of the grid box
+    lo..hi (m) are multiples of u = ulp(|x|), so a grain there slower than u / (2 dt) (m/s; dt in
+    s) along an axis does not move along it in a step, and a faster one moves up to u / (2 v dt)
+    wrong: 5 % at 20 times that speed (verify case 'precision')."""
     if _state["precision"] != "f32":
         return None
     import numpy as np
     edge = float(np.max(np.abs(np.concatenate([np.asarray(lo, float), np.asarray(hi, float)]))))
-    v0 = float(np.spacing(np.float32(edge))) / (2 * dt)
+    v0 = f32_frozen_speed(edge, dt)
     return (f"precision f32: near |x| = {edge:.3g} m (the grid box's edge) a grain slower than "
             f"{v0 * 1e3:.3g} mm/s does not move in a step of {dt:.3g} s, and below {20 * v0 * 1e3:.3g} mm/s "
             "its speed can be off by 5 % or more (positions round to ulp(|x|)); slow beds (a drum at "

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ssf_taichi import runtime
-from ssf_taichi.verify.precision import free_flight, v_frozen
+from ssf_taichi.verify.precision import flight_bound_holds, free_flight, v_frozen
 
 DT = 2e-5
 SPEEDS = (1e-4, 1e-3, 1e-2, 0.1)
@@ -45,8 +45,9 @@ def test_float32_flight_rounds_each_step_to_the_position_spacing(flights):
         v32 = float(np.float32(r["v_m_s"]))
         assert r["v_realised_m_s"] == pytest.approx(_rounded_speed(r["distance_m"], v32 * np.float32(DT) / DT),
                                                     rel=1e-6, abs=1e-9), r
+    assert flight_bound_holds(rows, DT)     # |error| <= v_frozen / v for the grains that move
     by = {(r["distance_m"], r["v_m_s"]): r for r in rows}
-    # below u / (2 dt) a grain stands still; the D 1.0 m drum's wall speed class (1 cm/s) is 14 % off
+    # below u / (2 dt) a grain stands still; at 0.5 m and this dt, 1 cm/s moves 3 ulp a step for 3.36: -10.6 %
     assert v_frozen(0.5, DT) == pytest.approx(np.spacing(np.float32(0.5)) / (2 * DT))
     assert 1e-3 < v_frozen(0.5, DT) < 1e-2 and 1e-4 < v_frozen(0.075, DT) < 1e-3
     assert by[(0.5, 1e-3)]["v_realised_m_s"] == 0.0 and by[(0.075, 1e-4)]["v_realised_m_s"] == 0.0
@@ -58,7 +59,8 @@ def test_float32_run_warning_names_the_frozen_speed():
     try:
         runtime.init("cpu", "f32")
         w = runtime.f32_motion_warning((-0.6, -0.6), (0.6, 0.5), DT)
-        v0 = np.spacing(np.float32(0.6)) / (2 * DT)
+        v0 = runtime.f32_frozen_speed(0.6, DT)
+        assert v0 == np.spacing(np.float32(0.6)) / (2 * DT)
         assert w is not None and "precision f32" in w and f"{v0 * 1e3:.3g} mm/s" in w and "0.6 m" in w
         runtime.init("cpu", "f64")
         assert runtime.f32_motion_warning((-0.6, -0.6), (0.6, 0.5), DT) is None
@@ -80,3 +82,23 @@ def test_float32_run_records_the_warning(tmp_path, ssf_cache, monkeypatch):
             assert any("precision f32" in w for w in s["warnings"]) == (p == "f32")
     finally:
         runtime.init("cpu", "f64")
+
+
+def test_verify_precision_case_smoke(tmp_path):
+    """The report case on its smallest sweep: tables for free flight, collisions and one short
+    drum turn in both precisions plus a second seed; the float32 error bound holds; float64 flies
+    exactly; restitution in float32 within 2 % of float64's."""
+    from ssf_taichi.verify import run_verify
+    rep = run_verify(smoke=True, out_dir=tmp_path, cases=["precision"], log=lambda s: None)
+    c = rep["cases"]["precision"]
+    assert c["status"] == "ok", c.get("error")
+    h = c["headline"]
+    assert h["flight_bound_holds"] and h["flight_worst_rel_err"]["f64"] < 1e-6
+    assert 0 < h["flight_worst_rel_err"]["f32"] < 0.5
+    assert abs(h["restitution_rel_diff_f32_vs_f64"]["pair"]) < 0.02
+    assert set(h["drums"]) == {"5rpm"} and h["drums"]["5rpm"]["f32_speedup"] > 0
+    assert [t["title"].split(",")[0] for t in c["tables"]][:2] == ["Free flight", "Collisions at the default dt"]
+    runs = {r["precision"] for r in c["data"]["drums"]}
+    assert runs == {"f64", "f32", "f64 seed 1"}
+    for name in c["plots"]:
+        assert (tmp_path / "plots" / name).is_file()

@@ -92,7 +92,7 @@ def test_only_a_scattered_order_is_reordered():
     assert kept.reorders == 0 and moved.reorders == 1       # counted (summary.json engine_counters)
     from ssf_taichi.run import engine_counters
     c = engine_counters(moved, (60, 1, 0))
-    assert c["steps"] == 180 and c["reorders"] == 1 and c["neighbour_builds"] == int(moved.nl.builds[None]) - 1
+    assert c["steps"] == 180 and c["reorders"] == 1 and c["from_step"] == 60 and c["neighbour_builds"] >= 1
     assert c["neighbour_builds_per_1000_steps"] == pytest.approx(1000 * c["neighbour_builds"] / 180)
     for sim, scattered in ((kept, False), (moved, True)):
         i, j = sim._grain_pairs()

@@ -33,7 +33,9 @@ DISTANCES = (0.075, 0.5)     # m, where the flying grains are (small and large d
 
 
 def _levels(level):
-    return {"smoke": dict(speeds=(1e-4, 1e-3, 1e-2), steps=200, M=16, drums=()),
+    """Sweep per level: speeds (m/s), free-flight steps, collision phases M, and drums as
+    (rpm, rotations, samples)."""
+    return {"smoke": dict(speeds=(1e-4, 1e-3, 1e-2), steps=200, M=16, drums=((5.0, 0.005, 2),)),
             "quick": dict(speeds=(1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1), steps=2000, M=64,
                           drums=((5.0, 0.1, 10), (0.5, 0.05, 10))),
             "full": dict(speeds=(1e-4, 2e-4, 5e-4, 1e-3, 2e-3, 5e-3, 1e-2, 2e-2, 5e-2, 0.1), steps=5000,
@@ -41,13 +43,15 @@ def _levels(level):
 
 
 def v_frozen(distance: float, dt: float) -> float:
-    """Speed (m/s) below which a float32 position at `distance` (m) does not move in a step dt."""
-    return float(np.spacing(np.float32(distance))) / (2 * dt)
+    """Speed (m/s) below which a float32 position at `distance` (m) does not move in a step dt (s)."""
+    from ..runtime import f32_frozen_speed
+    return f32_frozen_speed(distance, dt)
 
 
 def free_flight(speeds, steps: int, dt: float) -> list[dict]:
-    """Grains at each DISTANCES x speed, flying along +x without gravity: realised speed over
-    `steps` steps against the exact one (in the precision Taichi was initialised with)."""
+    """Grains at each DISTANCES x speed (m/s), flying along +x without gravity: realised speed
+    over `steps` steps of dt (s) against the exact one (in the precision Taichi was initialised
+    with)."""
     from ..engine import Simulation
     from ..model import ModelBuilder
     d = WHEAT.d_p
@@ -61,11 +65,11 @@ def free_flight(speeds, steps: int, dt: float) -> list[dict]:
         span = float(speeds.max()) * steps * dt + 4 * d
         model = b.finalize((X - 4 * d, -2 * d), (X + span, y[-1] + 2 * d))
         sim = Simulation(model, dt=dt)
-        x0 = sim.x.to_numpy()[:k, 0].astype(np.float64)
-        sim.warmup()
+        sim.warmup()                     # a parallel kernel's warm-up takes a step: count from here
+        x0, s0 = sim.grain_array(sim.x)[:, 0].astype(np.float64), sim.step_count
         sim.advance(steps, check=False)
-        x1 = sim.x.to_numpy()[:k, 0].astype(np.float64)
-        v_real = (x1 - x0) / (steps * dt)
+        x1 = sim.grain_array(sim.x)[:, 0].astype(np.float64)
+        v_real = (x1 - x0) / ((sim.step_count - s0) * dt)
         for j, v in enumerate(speeds):
             rows.append(dict(distance_m=X, v_m_s=float(v), v_realised_m_s=float(v_real[j]),
                              rel_err=float(v_real[j] / v - 1), steps=steps, dt_s=dt))
@@ -79,9 +83,27 @@ def _collisions(M: int, dt: float) -> dict:
                        rel_err=float(r[kind]["e"].mean() / r[kind]["ref"]["e"] - 1)) for kind in ("pair", "wall")}
 
 
+def _drums(ctx, cfg, seed: int, label: str) -> list[dict]:
+    """The level's drum runs (stiffness.run_drum at the thesis stiffness) at packing `seed`,
+    each tagged with `label` (its precision, or 'f64 seed 1')."""
+    from .stiffness import run_drum
+    out = []
+    for rpm, rot, samples in cfg["drums"]:
+        r = run_drum(ctx, 1, seed, rot, samples, rpm=rpm)
+        r.pop("model", None)
+        out.append(dict(r, precision=label))
+    return out
+
+
+def flight_bound_holds(rows, dt: float) -> bool:
+    """Each float32 grain faster than v_frozen is off by at most v_frozen / v = u / (2 v dt)
+    (plus the float32 rounding of v itself)."""
+    return all(abs(r["rel_err"]) <= v_frozen(r["distance_m"], dt) / r["v_m_s"] * (1 + 1e-6) + 1e-6
+               for r in rows if r["v_m_s"] > v_frozen(r["distance_m"], dt))
+
+
 @register("precision", "DEM precision: float32 against float64 (free flight, collisions, drum)", order=35)
 def precision_case(ctx) -> dict:
-    from .stiffness import run_drum
     cfg = _levels(ctx.level)
     dt = time_step_limits(WHEAT)["dt_default"]
     flight, coll, drums = {}, {}, []
@@ -90,17 +112,11 @@ def precision_case(ctx) -> dict:
         t0 = time.perf_counter()
         flight[p] = free_flight(cfg["speeds"], cfg["steps"], dt)
         coll[p] = _collisions(cfg["M"], dt)
-        for rpm, rot, samples in cfg["drums"]:
-            r = run_drum(ctx, 1, 0, rot, samples, rpm=rpm)
-            r.pop("model", None)
-            drums.append(dict(r, precision=p))
+        drums += _drums(ctx, cfg, 0, p)
         ctx.log(f"  precision: {p} done ({time.perf_counter() - t0:.1f} s)")
     if cfg["drums"]:
         ctx.init("f64")
-        for rpm, rot, samples in cfg["drums"]:
-            r = run_drum(ctx, 1, 1, rot, samples, rpm=rpm)
-            r.pop("model", None)
-            drums.append(dict(r, precision="f64 seed 1"))
+        drums += _drums(ctx, cfg, 1, "f64 seed 1")
     res = case_result(
         "DEM precision: float32 against float64",
         "Free flight: exact (x0 + v t); in float32 a step's displacement rounds to a multiple of "
@@ -160,18 +176,22 @@ def precision_case(ctx) -> dict:
         res["plots"].append(loglog_plot(ctx.plot_dir / "precision_entropy_curves.png", curves, "rotations",
                                         "entropy of mixing S", "Mixing curves in float32 and float64",
                                         logx=False, logy=False))
-    worst = {X: max(abs(r["rel_err"]) for r in flight["f32"] if r["distance_m"] == X) for X in DISTANCES}
+    # worst error of the grains that move (v >= 2 v_frozen): below that float32 freezes them
+    moving = {p: [r for r in flight[p] if r["v_m_s"] >= 2 * v_frozen(r["distance_m"], dt)] for p in flight}
+    worst = {X: max([abs(r["rel_err"]) for r in moving["f32"] if r["distance_m"] == X], default=None)
+             for X in DISTANCES}
     res["headline"] = dict(
         v_frozen_f32={f"{X:g}m": v_frozen(X, dt) for X in DISTANCES},
-        flight_worst_rel_err={p: max(abs(r["rel_err"]) for r in flight[p]) for p in ("f64", "f32")},
+        flight_worst_rel_err={p: max(abs(r["rel_err"]) for r in moving[p]) for p in ("f64", "f32")},
+        flight_bound_holds=flight_bound_holds(flight["f32"], dt),
         restitution_rel_diff_f32_vs_f64={k: coll["f32"][k]["e_mean"] / coll["f64"][k]["e_mean"] - 1
                                          for k in ("pair", "wall")},
         drums=drum_head)
     text = ("float32 DEM state: a grain slower than "
             + ", ".join(f"{fmt(v_frozen(X, dt) * 1e3, 2)} mm/s at |x| = {X:g} m" for X in DISTANCES)
-            + " does not move in a step (worst free-flight speed error "
+            + " does not move in a step (worst speed error of the faster grains, v >= 2 v_frozen, "
             + ", ".join(f"{fmt(worst[X], 2)} at {X:g} m" for X in DISTANCES)
-            + f" over v = {fmt(min(cfg['speeds']))}-{fmt(max(cfg['speeds']))} m/s; float64 "
+            + f", up to {fmt(max(cfg['speeds']))} m/s; float64 "
             + f"{fmt(res['headline']['flight_worst_rel_err']['f64'], 2)}); pair restitution moves by "
             + fmt(res["headline"]["restitution_rel_diff_f32_vs_f64"]["pair"], 2))
     if drum_head:
@@ -189,5 +209,8 @@ def precision_case(ctx) -> dict:
         "the error is the free-flight table's wherever grains are slow and far out, so the "
         "default stays float64 (compare the drum's run times for what float32 saves).",
         "A run in float32 says so at its start, with v_frozen at the edge of its domain.",
+        "The float32 drum is filled and settled in float32 (the settled-bed cache is kept per "
+        "precision), so its row compares the whole float32 run, settling included; the mean "
+        "displacement is mostly the bed turning with the drum.",
     ]
     return res
