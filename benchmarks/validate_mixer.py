@@ -206,6 +206,13 @@ def plot_entropy(out: Path, path: Path) -> Path:
     return path
 
 
+def _per_rotation(s: dict):
+    """DEM wall seconds per blade rotation done (a run stopped early has done fewer than asked)."""
+    if not (s.get("wall_time_s") and s.get("rotations") and s.get("duration_s") and s.get("simulated_time_s")):
+        return None
+    return s["wall_time_s"] / (s["rotations"] * s["simulated_time_s"] / s["duration_s"])
+
+
 def main(argv=None):
     from ssf_taichi.cli import hours_arg
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -262,7 +269,7 @@ def main(argv=None):
                          tracer_z_period_s=p.get("tracer_z_period_s"),
                          tracer_z_fast_period_s=p.get("tracer_z_fast_period_s"), blade_period_s=p.get("blade_period_s"),
                          dem_wall_s=s.get("wall_time_s"), rotations=s.get("rotations"),
-                         wall_s_per_rotation=(s["wall_time_s"] / s["rotations"]) if s.get("wall_time_s") and s.get("rotations") else None,
+                         wall_s_per_rotation=_per_rotation(s),
                          bed_angular_speed_rad_s=bed_turning(out / tag),
                          blade_angular_speed_rad_s=-(s.get("parameters_si") or {}).get("omega_rad_s", float("nan")))
     checks = {}
