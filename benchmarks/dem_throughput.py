@@ -8,7 +8,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
   order      a settled box as poured, shuffled (the memory order a mixing bed reaches), and
              shuffled with the engine's periodic reordering by cell (--order-study N ...),
   checkpoint a run's checkpoint (a bed that has mixed) in the Model's order and reordered by
-             cell, alternating (--from-checkpoint PATH),
+             cell, alternating (--from-checkpoint PATH); or with the Verlet list repair on and
+             off (--from-checkpoint PATH --repair-study),
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
@@ -60,7 +61,7 @@ def _row(case, sim, sec, steps_timed):
                 steps_per_s=1 / sec, particle_steps_per_s=sim.n / sec,
                 ns_per_particle_step=1e9 * sec / max(sim.n, 1),
                 bytes_per_grain=sim.nbytes() / max(sim.n, 1), mem_MB=sim.nbytes() / 1e6,
-                builds=int(b0), steps=int(sim.step_count))
+                builds=int(b0), repairs=int(sim.nl.repairs[None]), steps=int(sim.step_count))
 
 
 def bench_box(n: int, steps: int, settle_time: float, kernels, skin=None) -> list:
@@ -102,9 +103,11 @@ def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
     return rows
 
 
-def bench_checkpoint(path: str, steps: int, kernels) -> list:
+def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False) -> list:
     """A run's checkpoint (a bed that has mixed, e.g. a validation run's): steps/s with the grains
-    put back in the Model's order and not reordered, and reordered by cell (the default)."""
+    put back in the Model's order and not reordered, and reordered by cell (the default); with
+    `repair_study`, reordered by cell with the Verlet list repair on (the default) and off
+    (every grain past skin / 2 rebuilds every list), alternating, three repeats."""
     import ast
 
     import numpy as np
@@ -117,10 +120,11 @@ def bench_checkpoint(path: str, steps: int, kernels) -> list:
     setup = scene.build(resolve_params(scene, args["params"]), Context(seed=args.get("seed", 0), log=lambda s: None))
     rot = ck["meta"]["time_s"] * abs(setup.omega) / (2 * math.pi) if setup.omega else None
     rows = []
+    variants = ((True, True), (True, False)) if repair_study else ((False, True), (True, True))
     for k in kernels:
-        for rep in range(2):
-            for reorder in (False, True):
-                sim = Simulation(setup.model, kernel=k)
+        for rep in range(3 if repair_study else 2):
+            for reorder, repair in variants:
+                sim = Simulation(setup.model, kernel=k, list_repair=repair)
                 sim.warmup()
                 checkpoint.restore(sim, ck["fields"], ck["host"])
                 if reorder:
@@ -132,9 +136,15 @@ def bench_checkpoint(path: str, steps: int, kernels) -> list:
                         sim.order = None
                         sim.nl.invalidate()
                     sim.reorder_every = 0
-                label = "reordered by cell" if reorder else "Model order"
+                label = ("reordered by cell" if reorder else "Model order") + (
+                    (", list repair " + ("on" if repair else "off")) if repair_study else "")
+                c0 = (sim.step_count, int(sim.nl.builds[None]), int(sim.nl.repairs[None]))
+                sec = time_steps(sim, steps, repeats=1)
                 row = _row(f"{args['scene']} checkpoint ({rot:.2f} rot) {label}" if rot is not None
-                           else f"{args['scene']} checkpoint {label}", sim, time_steps(sim, steps, repeats=1), steps)
+                           else f"{args['scene']} checkpoint {label}", sim, sec, steps)
+                # the counters restored from the checkpoint are the run's: count this timing's only
+                row.update(steps=sim.step_count - c0[0], builds=int(sim.nl.builds[None]) - c0[1],
+                           repairs=int(sim.nl.repairs[None]) - c0[2])
                 if setup.omega:
                     row.update(dt_s=sim.dt, minutes_per_rotation=2 * math.pi / abs(setup.omega) / sim.dt / row["steps_per_s"] / 60)
                 rows.append(row)
@@ -317,6 +327,8 @@ def main(argv=None):
                     help="box beds of N grains in poured / shuffled / shuffled-and-reordered order")
     ap.add_argument("--from-checkpoint", metavar="CHECKPOINT",
                     help="a run's checkpoint.npz (a mixed bed): Model order against reordered by cell")
+    ap.add_argument("--repair-study", action="store_true",
+                    help="with --from-checkpoint: Verlet list repair on and off, alternating")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -329,7 +341,7 @@ def main(argv=None):
     for n in a.order_study:
         rows += bench_order(n, a.steps, a.settle_time, a.kernels)
     if a.from_checkpoint:
-        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels)
+        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels, a.repair_study)
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))
@@ -344,11 +356,11 @@ def main(argv=None):
     print(f"arch={a.arch} precision={a.precision} threads={a.threads or 'default'} "
           f"taichi={'.'.join(map(str, ti.__version__))}")
     print(f"{'case':<58} {'kernel':<9} {'steps/s':>9} {'grain-steps/s':>13} {'ns/grain-step':>13} "
-          f"{'B/grain':>8} {'MB':>7} {'builds/1k':>9}")
+          f"{'B/grain':>8} {'MB':>7} {'builds/1k':>9} {'repairs/1k':>10}")
     for r in rows:
         print(f"{r['case']:<58} {r['kernel']:<9} {r['steps_per_s']:>9.4g} {r['particle_steps_per_s']:>13.4g} "
               f"{r['ns_per_particle_step']:>13.4g} {r['bytes_per_grain']:>8.0f} {r['mem_MB']:>7.1f} "
-              f"{1000 * r['builds'] / max(r['steps'], 1):>9.1f}"
+              f"{1000 * r['builds'] / max(r['steps'], 1):>9.1f} {1000 * r['repairs'] / max(r['steps'], 1):>10.1f}"
               + (f"   {r['minutes_per_rotation']:.1f} min/rotation (dt {r['dt_s']:.3g} s, "
                  f"{r['geometry']} geometry particles)" if "minutes_per_rotation" in r else ""))
     if "breakdown_us" in extra:

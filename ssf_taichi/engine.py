@@ -8,7 +8,9 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     the model's physics modules (only those) and schedules them (schedule.py);
   - `advance(n_steps)` runs n steps: each step moves the geometry particles to their prescribed
     positions at t (velocity over the step (x(t+dt) - x(t)) / dt), rebuilds the Verlet list if a
-    particle moved more than skin / 2, sets F = m g, sums the force terms and integrates;
+    particle moved more than skin / 2 (a grain that did only has its own list repaired with the
+    serial and partitioned kernels unless `list_repair=False`: neighbours.py), sets F = m g,
+    sums the force terms and integrates;
     module updates and guard checks fire on their triggers between steps;
   - `kernel='serial'` runs many steps in one serial kernel launch (each pair once, reactions
     stored directly); `'parallel'` one launch of two parallel loops per step (forces grain by
@@ -120,7 +122,8 @@ class Simulation:
                  overlap_limit: float = 0.5, energy_limit_J: float | None = None,
                  skin: float | None = None, neighbour_capacity: int | None = None,
                  geometry_capacity: int | None = None,
-                 track_overlap: bool = True, reorder_every: int | None = None):
+                 track_overlap: bool = True, reorder_every: int | None = None,
+                 list_repair: bool = True):
         self.model = model
         mat = model.material
         self.material = mat
@@ -198,7 +201,8 @@ class Simulation:
         # helical blade), else the default
         gcap = (geometry_capacity or model.info.get("geometry_capacity") or CAP_GEOMETRY[d]) if self.ng else 1
         self.nl = VerletList(s, self.grid, self.skin, cap, gcap,
-                             reverse=kernel == "parallel", partitions=self.parts)
+                             reverse=kernel == "parallel", partitions=self.parts,
+                             repair=list_repair)
         self.terms = [PairContacts(gather=kernel == "parallel", ghost=self.parts)]
         if self.ng:
             self.terms.append(GeometryContacts(normal_only=bool(model.info.get("geometry_normal_only"))))
@@ -360,7 +364,8 @@ class Simulation:
         if ti.static(self.ng > 0):
             self._move_geometry(t, dt)
         if ti.static(self.serial):
-            self.nl.build(False)   # runs only when flagged (empty loops otherwise)
+            self.nl.repair()       # both run only when flagged (empty loops otherwise)
+            self.nl.build(False)
         self._forces(t, dt)
         self.integrator.update(dt)
 
@@ -372,6 +377,7 @@ class Simulation:
         if ti.static(self.ng > 0):
             if geometry:
                 self._move_geometry(t, dt)
+        self.nl.repair()
         self.nl.build(True)
 
     @ti.kernel
@@ -421,8 +427,9 @@ class Simulation:
         grains, balanced by force work at each list build, VerletList.cost): forces of its own
         grains (each pair once; a reaction on a grain of a later partition goes into this
         partition's ghost buffer), a barrier, its grains' ghost reactions gathered and the
-        kick-drift, its share of the geometry moved on, a barrier. Stops early when the list
-        must be rebuilt; the steps done are left in `_done`. Geometry must be at t0 on entry."""
+        kick-drift, its share of the geometry moved on, a barrier; a list repair if a grain
+        asked for one (task 0, between two barriers). Stops early when the list must be rebuilt;
+        the steps done are left in `_done`. Geometry must be at t0 on entry."""
         self._bar[None] = 0
         self._stall[None] = 0
         for q in range(self.parts * PART_STRIDE):
@@ -456,7 +463,16 @@ class Simulation:
                             self._place_geometry(g, dt)
                     self._barrier()
                     k += 1
-                    if self.nl.rebuild[None] or self._stall[None]:
+                    if ti.static(self.nl.repair_on):
+                        # a grain past skin / 2: its list repaired by task 0 while the others
+                        # wait (every task reads `pending` before the first barrier, task 0
+                        # clears it after), so the launch goes on
+                        if self.nl.pending[None] and not self.nl.rebuild[None] and not self._stall[None]:
+                            self._barrier()
+                            if p == 0:
+                                self.nl.repair()
+                            self._barrier()
+                    if self.nl.rebuild[None] or self.nl.pending[None] or self._stall[None]:
                         break
                 if p == 0:
                     self._done[None] = k
@@ -471,6 +487,7 @@ class Simulation:
     def _forces_kernel(self, t: ti.f64, dt: ti.f64):
         if ti.static(self.ng > 0):
             self._move_geometry(t, dt)
+        self.nl.repair()
         self.nl.build(True)
         self._forces(t, dt)
 
@@ -694,7 +711,8 @@ class Simulation:
                               max_speed_m_s=math.sqrt(self.vmax2[None]),
                               tangential_contacts=int(self.n_tan[None]),
                               viscous_contacts=int(self.n_visc[None]),
-                              neighbour_builds=int(self.nl.builds[None]))
+                              neighbour_builds=int(self.nl.builds[None]),
+                              neighbour_repairs=int(self.nl.repairs[None]))
         return self.last_diag
 
     def diagnostics(self) -> dict:

@@ -67,7 +67,7 @@ class LeapFrog:
             if sim.ng:
                 sim._geometry_kernel(sim.t, sim.dt)
             while n > 0:
-                if sim.nl.rebuild[None]:
+                if sim.nl.rebuild[None] or sim.nl.pending[None]:
                     sim._rebuild_kernel(sim.t, sim.dt, 0)
                 sim._steps_partitioned(sim.t, sim.dt, n)
                 done = int(sim._done[None])

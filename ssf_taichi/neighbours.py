@@ -25,6 +25,20 @@ rebuild flag is set, so one kernel (serial or parallel) can call it every step. 
 follows the (sorted) cell grid, so forces summed along the lists are reproducible bit for bit.
 A pair closer than r_i + r_j at any moment between builds is in the list: no particle moves more
 than skin / 2 (so no pair approaches by more than skin) without a rebuild.
+
+Repair (`repair=True`, forward lists with a skin > 0; the serial and partitioned kernels): a
+GRAIN past skin / 2 does not rebuild every list. It sets `pending[None]`, and `repair()` (run
+where the full build runs, before it) redoes the lists of the grains that are past skin / 2, in
+index order (reproducible): grain p's own list from the build-time grid (a 5^dim stencil around
+its present cell) plus the grains already repaired since the build (`esc`, whose grid cells
+are stale), with the longer reach r_p + r_j + REPAIR_REACH * skin, and p appended to the lists
+of the partners j < p that lack it; p's reference position becomes its present one. Bound: a
+repaired grain then moves at most skin / 2 and a partner at most skin from where they were at
+the repair (skin / 2 since the build, skin / 2 more), so a pair outside the reach cannot touch
+before the next build or repair. A moved geometry particle, more than ESC_CAP repaired grains,
+a full list or a grain that left the grid (the build flags it) still rebuild everything
+(`rebuild`), and a full build empties `esc`. `builds` and
+`repairs` count both.
 """
 
 import taichi as ti
@@ -40,6 +54,11 @@ COST_TOUCH = 4
 #: loop out in blocks of 512 iterations (a plain range(P) runs on one thread), so the loop is
 #: range(P * PART_STRIDE) and every PART_STRIDE-th iteration works
 PART_STRIDE = 512
+#: grains repaired since the last full build (`repair`); one more rebuilds every list
+ESC_CAP = 256
+#: a repaired grain's list reaches r_i + r_j + REPAIR_REACH * skin: it moves at most skin / 2 from
+#: where it is repaired, a partner at most skin (skin / 2 since the build and skin / 2 more)
+REPAIR_REACH = 1.5
 
 
 @ti.data_oriented
@@ -49,7 +68,7 @@ class VerletList:
     KERNEL_SPECIFIC = ("reverse", "off", "rev", "n_rev", "parts", "bounds", "home", "n_touch")
 
     def __init__(self, state, grid, skin: float, cap_pairs: int, cap_geometry: int,
-                 reverse: bool, partitions: int = 0):
+                 reverse: bool, partitions: int = 0, repair: bool = True):
         self.s, self.grid = state, grid
         self.parts = int(partitions)
         self.skin = float(skin)
@@ -57,6 +76,10 @@ class VerletList:
         self.gcap = int(cap_geometry)
         self.rcap = int(cap_pairs) + 4  # j's lower neighbours: as many as its upper ones on average
         self.reverse = bool(reverse)
+        # repair needs forward lists only (the reverse lists and compact slots would go stale)
+        # and a skin (with none, every grain that moves is past skin / 2)
+        self.repair_on = bool(repair) and not self.reverse and self.skin > 0
+        self.esc_cap = int(ESC_CAP)
         n = max(state.n, 1)
         self.nbr = ti.field(ti.i32, n * self.cap)
         self.n_nbr = ti.field(ti.i32, n)
@@ -74,6 +97,12 @@ class VerletList:
         self.rebuild = ti.field(ti.i32, ())
         self.overflow = ti.field(ti.i32, ())
         self.builds = ti.field(ti.i64, ())
+        # repair (allocated with every kernel, so that checkpoints restore across kernels)
+        self.pending = ti.field(ti.i32, ())
+        self.escaped = ti.field(ti.i32, n)
+        self.esc = ti.field(ti.i32, self.esc_cap)
+        self.n_esc = ti.field(ti.i32, ())
+        self.repairs = ti.field(ti.i64, ())
         self.rebuild[None] = 1
         self.overflow[None] = -1
 
@@ -81,7 +110,7 @@ class VerletList:
     def nbytes(self) -> int:
         n = max(self.s.n, 1)
         b = 4 * n * (self.cap + self.gcap + 2 + (self.rcap + 2 if self.reverse else 0)
-                     + (2 if self.parts else 0))
+                     + (2 if self.parts else 0) + 1) + 4 * self.esc_cap
         return b + self.s.dim * (8 if self.s.real == ti.f64 else 4) * max(self.s.nt, 1)
 
     def invalidate(self):
@@ -96,8 +125,16 @@ class VerletList:
 
     @ti.func
     def flag_moved(self, i, xi):
+        """Particle i (grains i < N, geometry particles after them) now at xi: a rebuild, or a
+        repair of its list if it is a grain and repair is on, when it is past skin / 2."""
         if self.moved(i, xi):
-            self.rebuild[None] = 1
+            if ti.static(self.repair_on):
+                if i < self.s.n:
+                    self.pending[None] = 1
+                else:
+                    self.rebuild[None] = 1
+            else:
+                self.rebuild[None] = 1
 
     @ti.func
     def cost(self, i):
@@ -145,6 +182,104 @@ class VerletList:
                         if c < self.rcap:
                             self.rev[j * self.rcap + c] = self.off[i] + q
                         self.n_rev[j] = c + 1
+
+    @ti.func
+    def _repair_pair(self, p, j):
+        """Repair of grain p: partner j (a grain or a geometry particle) within the reach goes
+        to p's list if j > p, else p goes to j's list if it is not there yet."""
+        s = self.s
+        rs = s.radius[p] + s.radius[j]
+        cut = rs + REPAIR_REACH * self.skin
+        d2 = (s.x[p] - s.x[j]).norm_sqr()
+        if d2 < cut * cut:
+            if j > p:
+                if ti.static(self.parts):
+                    if d2 < rs * rs:
+                        self.n_touch[p] = self.n_touch[p] + 1
+                if j < s.n:
+                    c = self.n_nbr[p]
+                    if c < self.cap:
+                        self.nbr[p * self.cap + c] = j
+                    self.n_nbr[p] = c + 1
+                else:
+                    c = self.n_gnbr[p]
+                    if c < self.gcap:
+                        self.gnbr[p * self.gcap + c] = j
+                    self.n_gnbr[p] = c + 1
+            else:
+                m = self.n_nbr[j]
+                found = 0
+                for q in range(m):
+                    if self.nbr[j * self.cap + q] == p:
+                        found = 1
+                if found == 0:
+                    if m < self.cap:
+                        self.nbr[j * self.cap + m] = p
+                        self.n_nbr[j] = m + 1
+                    else:
+                        self.rebuild[None] = 1   # j's list is full: rebuild everything
+
+    @ti.func
+    def _repair_grain(self, p):
+        """Grain p's list redone at its present position (serial; see the module docstring)."""
+        s = self.s
+        g = self.grid
+        if self.escaped[p] == 0:
+            if self.n_esc[None] >= self.esc_cap:
+                self.rebuild[None] = 1
+            else:
+                self.esc[self.n_esc[None]] = p
+                self.n_esc[None] += 1
+                self.escaped[p] = 1
+        c, inside = g.cell_coord(s.x[p])
+        if inside == 0:
+            self.rebuild[None] = 1   # left the grid: the build flags it (grid.outside)
+        if self.rebuild[None] == 0:
+            self.n_nbr[p] = 0
+            self.n_gnbr[p] = 0
+            if ti.static(self.parts):
+                self.n_touch[p] = 0
+            # 5^dim cells: a partner's grid cell is where it was at the build, up to
+            # r_p + r_j + (REPAIR_REACH + 0.5) skin = 2 r_max + 2 skin < 2 cells from p
+            for o in ti.grouped(ti.ndrange(*([(-2, 3)] * s.dim))):
+                cc = c + o
+                ok = 1
+                for d in ti.static(range(s.dim)):
+                    if cc[d] < 0 or cc[d] >= g.shape[d]:
+                        ok = 0
+                if ok:
+                    f = g.flat(cc)
+                    for k in range(g.start[f], g.start[f + 1]):
+                        j = g.sorted[k]
+                        if j != p:
+                            if j >= s.n:
+                                self._repair_pair(p, j)
+                            elif self.escaped[j] == 0:   # escaped grains: from `esc` below
+                                self._repair_pair(p, j)
+            for e in range(self.n_esc[None]):
+                q = self.esc[e]
+                if q != p:
+                    self._repair_pair(p, q)
+            if self.n_nbr[p] > self.cap or self.n_gnbr[p] > self.gcap:
+                self.rebuild[None] = 1
+            self.x_ref[p] = s.x[p]
+
+    @ti.func
+    def repair(self):
+        """If a grain flagged a repair and no full build is due: the lists of every grain past
+        skin / 2, in index order, in one serial loop (a `@ti.func` of top-level loops whose
+        range is empty otherwise, like `build`; call it before `build`, which runs if the
+        repair gave up)."""
+        s = self.s
+        if ti.static(self.repair_on):   # not compiled otherwise
+            go = self.pending[None] * (1 - self.rebuild[None])
+            for _ in range(go):   # at most one iteration: runs serially
+                for p in range(s.n):
+                    if self.rebuild[None] == 0:
+                        if self.moved(p, s.x[p]):
+                            self._repair_grain(p)
+                self.pending[None] = 0
+                self.repairs[None] += 1
 
     @ti.func
     def build(self, sort_cells: ti.template()):
@@ -196,6 +331,11 @@ class VerletList:
                     acc += self.cost(i)
                 for q in range(p + 1, self.parts + 1):
                     self.bounds[q] = s.n
+        for _ in range(active):   # one iteration: the repaired grains' set emptied
+            for e in range(self.n_esc[None]):
+                self.escaped[self.esc[e]] = 0
+            self.n_esc[None] = 0
+            self.pending[None] = 0
         if active:
             self.rebuild[None] = 0
             self.builds[None] += 1

@@ -295,14 +295,17 @@ def _memory_check(scene, params, est: dict) -> dict:
 
 def engine_counters(sim, start: tuple) -> dict:
     """What the engine did over this process's share of a run, from `start` = (step, list builds,
-    reorderings) when stepping began: steps, Verlet list builds (docs/model.md 1.7; each costs a
-    few steps, and a launch of the partitioned kernel ends at each), builds per 1000 steps, and
-    memory reorderings (reorder.py). A resumed run counts from its resume (`from_step`)."""
+    reorderings[, list repairs]) when stepping began: steps, Verlet list builds (docs/model.md
+    1.7; each costs a few steps, and a launch of the partitioned kernel ends at each), builds per
+    1000 steps, repairs (a fast grain's own list redone instead of a build) and per 1000 steps,
+    and memory reorderings (reorder.py). A resumed run counts from its resume (`from_step`)."""
     steps = sim.step_count - start[0]
     builds = int(sim.nl.builds[None]) - start[1]
+    repairs = int(sim.nl.repairs[None]) - (start[3] if len(start) > 3 else 0)
+    per = (lambda k: 1000.0 * k / steps) if steps > 0 else (lambda k: None)
     return dict(from_step=int(start[0]), steps=steps, neighbour_builds=builds,
-                neighbour_builds_per_1000_steps=(1000.0 * builds / steps) if steps > 0 else None,
-                reorders=sim.reorders - start[2])
+                neighbour_builds_per_1000_steps=per(builds), neighbour_repairs=repairs,
+                neighbour_repairs_per_1000_steps=per(repairs), reorders=sim.reorders - start[2])
 
 
 def run_scene(scene_name: str, overrides: dict | None = None, rotations: float | None = None,
@@ -596,7 +599,7 @@ def _run(scene, params, a, concrete, out, created, ck, stop) -> dict:
             sim.schedule.add(EverySteps(frame_every if n_frames > 1 else metric_every),
                              timed(sample_frame), name="frames")
         done = sim.step_count
-        counters0 = (done, int(sim.nl.builds[None]), sim.reorders)   # this process's share of the run
+        counters0 = (done, int(sim.nl.builds[None]), sim.reorders, int(sim.nl.repairs[None]))   # this process's share of the run
         last_ck = time.monotonic()
         stop.deferred = True     # a stop signal now ends the run after the current launch
         deadline = a["deadline"]

@@ -272,7 +272,10 @@ def test_head_on_approach_is_caught_by_the_skin_criterion(kernel):
     n = int(round(0.03 / ref.dt))                     # through the whole collision
     ref.advance(n, check=False)
     sim.advance(n, check=False)
-    assert sim.nl.builds[None] >= 2
+    # the lists were redone after the first build: rebuilt, or (serial, partitioned) the
+    # grains' own lists repaired
+    assert sim.nl.builds[None] + sim.nl.repairs[None] >= 2
+    assert (sim.nl.repairs[None] > 0) == sim.nl.repair_on
     a, c = ref.state(), sim.state()
     assert a["v"][0, 0] < 0 < a["v"][1, 0]            # they bounced
     np.testing.assert_allclose(c["x"], a["x"], rtol=0, atol=1e-15)

@@ -90,7 +90,8 @@ FIRST_TESTS = {
     "scenes/bonds2d.py": ("tests/test_bonds.py",),
     "ssf_taichi/mixer.py": ("tests/test_mixer.py",),
     "ssf_taichi/analysis/pept.py": ("tests/test_mixer.py",),
-    "ssf_taichi/neighbours.py": ("tests/test_engine_design.py", "tests/test_grid.py"),
+    "ssf_taichi/neighbours.py": ("tests/test_list_repair.py", "tests/test_engine_design.py",
+                                 "tests/test_grid.py"),
     "ssf_taichi/engine.py": ("tests/test_engine_design.py",),
     "ssf_taichi/forces.py": ("tests/test_forces_motion.py", "tests/test_engine_design.py"),
     "ssf_taichi/twophase/solver.py": ("tests/test_twophase.py",),
@@ -544,6 +545,26 @@ MUTANTS: tuple[Mutant, ...] = (
       "if i < j:\n            cut = s.radius[i] + s.radius[j]",
       "parallel kernel: the reverse list omits pairs within the skin, so their reaction is lost "
       "once they touch"),
+    M("neighbours.repair_reach_half_skin", NB,
+      "REPAIR_REACH = 1.5",
+      "REPAIR_REACH = 0.5",
+      "a repaired grain's list reaches only skin / 2 beyond contact, while it and a partner may "
+      "approach by 1.5 skin before the next build: contacts are missed"),
+    M("neighbours.repair_no_lower_partner", NB,
+      "                if found == 0:\n",
+      "                if found == 2:\n",
+      "a repaired grain p is not added to the lists of its partners j < p: a pair it moved into "
+      "is missing"),
+    M("neighbours.repair_skips_geometry", NB,
+      "                            if j >= s.n:\n                                self._repair_pair(p, j)",
+      "                            if j >= s.n:\n                                pass",
+      "a repaired grain's geometry list is emptied and not refilled: it passes through blades "
+      "and baffles until the next full build"),
+    M("neighbours.repair_skips_escaped", NB,
+      "                if q != p:\n                    self._repair_pair(p, q)",
+      "                if q < 0:\n                    self._repair_pair(p, q)",
+      "grains repaired earlier (their grid cells stale) are not searched: two escaped grains that "
+      "meet are not in any list"),
     M("neighbours.slot_padded", NB,
       "return self.off[i] + k",
       "return i * self.cap + k",

@@ -1,0 +1,125 @@
+"""Verlet list repair: a grain past skin / 2 has its own list redone instead of every list.
+
+Each test asserts what a wrong repair would break:
+- no touching pair is ever missing from the lists, step after step, in a box of grains that all
+  move fast enough to be repaired many times between full builds (a shorter reach, a partner
+  j < p not given p, or escaped grains not searched among themselves all miss pairs here);
+- a run with repairs follows the run that rebuilds every list to round-off, with fewer builds,
+  on the serial and the partitioned kernel, and is deterministic;
+- more escaped grains than the set holds fall back to a full build.
+"""
+import numpy as np
+import pytest
+
+from ssf_taichi.material import WHEAT
+from ssf_taichi.model import ModelBuilder
+from ssf_taichi.walls import Plane
+
+pytestmark = pytest.mark.usefixtures("ti_cpu")
+D = WHEAT.d_p
+
+
+def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False):
+    """n_side^3 grains on a loose lattice in a closed box, no gravity, random velocities of
+    `speed` (m/s, per component), the grains `fast` at 10 times that; with `rod`, the lattice
+    column through the middle is a fixed rod of geometry particles instead."""
+    rng = np.random.default_rng(seed)
+    g = (np.arange(n_side) + 0.5) * 1.15 * D
+    x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
+    x += rng.uniform(-0.05, 0.05, x.shape) * D
+    v = rng.normal(0, speed, x.shape)
+    v[list(fast)] *= 10.0
+    b = ModelBuilder(3, WHEAT.with_(rotation=True), gravity=0.0)
+    if rod:
+        mid = (np.abs(x[:, 0] - g[n_side // 2]) < 0.2 * D) & (np.abs(x[:, 1] - g[n_side // 2]) < 0.2 * D)
+        b.add_geometry(x[mid])
+        x, v = x[~mid], v[~mid]
+    b.add_grains(x, v=v, w=rng.normal(0, 20, x.shape))
+    side = n_side * 1.15 * D
+    for k in range(3):
+        e = np.eye(3)[k]
+        b.add_wall(Plane(tuple(0 * e), tuple(e), name=f"lo{k}"))
+        b.add_wall(Plane(tuple(side * e), tuple(-e), name=f"hi{k}"))
+    return b.finalize((-D,) * 3, (side + D,) * 3)
+
+
+def _pairs(sim):
+    """Touching pairs (grain i < grain or geometry particle j, slots) that are not in i's
+    lists, and how many pairs touch a geometry particle."""
+    n, nl = sim.n, sim.nl
+    x = sim.s.x.to_numpy()[:n + sim.ng]
+    r = sim.s.radius.to_numpy()[:n + sim.ng]
+    cnt, gcnt = nl.n_nbr.to_numpy()[:n], nl.n_gnbr.to_numpy()[:n]
+    nbr = nl.nbr.to_numpy()[:n * nl.cap].reshape(n, nl.cap)
+    gnbr = nl.gnbr.to_numpy()[:n * nl.gcap].reshape(n, nl.gcap)
+    d = np.linalg.norm(x[:n, None] - x[None], axis=-1)
+    i, j = np.nonzero(np.triu(d < r[:n, None] + r[None], 1))
+    missing = [(a, b) for a, b in zip(i, j) if b not in (nbr[a, :cnt[a]] if b < n else gnbr[a, :gcnt[a]])]
+    return missing, int(np.count_nonzero(j >= n))
+
+
+@pytest.mark.parametrize("kernel", ["serial", "partitioned"])
+def test_no_contact_missed_between_builds(kernel):
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(_gas(rod=True), kernel=kernel)
+    assert sim.nl.repair_on and sim.ng == 6
+    touching = rod = 0
+    for _ in range(300):
+        sim.advance(1, check=False)     # no guards: they rebuild every list
+        missing, on_rod = _pairs(sim)
+        assert missing == []
+        touching += int(np.count_nonzero(sim.s.ov_track.to_numpy()[:sim.n] > 0))
+        rod += on_rod
+    assert touching > 300 and rod > 30          # grains did collide, with each other and the rod
+    assert sim.nl.repairs[None] > 50            # grains were repaired, most steps ...
+    assert sim.nl.builds[None] <= 2             # ... and no list rebuilt after the first
+    assert sim.nl.n_esc[None] > 100             # most grains escaped since the build
+
+
+@pytest.mark.parametrize("kernel", ["serial", "partitioned"])
+def test_repair_follows_full_rebuilds(kernel):
+    from ssf_taichi.engine import Simulation
+    model = _gas(speed=0.02, fast=(3, 100, 171))
+    runs = {}
+    for repair in (True, False, True):
+        sim = Simulation(model, kernel=kernel, list_repair=repair)
+        sim.advance(800, check=False)
+        runs.setdefault(repair, []).append((sim.state(), sim.nl.builds[None], sim.nl.repairs[None]))
+    (a, builds_a, rep_a), (a2, *_r) = runs[True]
+    b, builds_b, rep_b = runs[False][0]
+    assert rep_b == 0 and rep_a > 10
+    assert builds_a < builds_b / 3              # the three fast grains no longer rebuild every list
+    for k in ("x", "v", "w"):
+        np.testing.assert_array_equal(a[k], a2[k])                  # deterministic
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9 * (1 if k == "x" else 1e3))
+    # the fast grains did travel and hit others: the comparison means something
+    assert np.linalg.norm(a["x"][[3, 100, 171]] - model.x[[3, 100, 171]], axis=1).min() > 0.5 * D
+
+
+def test_full_set_falls_back_to_a_build(monkeypatch):
+    from ssf_taichi import neighbours
+    from ssf_taichi.engine import Simulation
+    monkeypatch.setattr(neighbours, "ESC_CAP", 4)
+    sim = Simulation(_gas(), kernel="serial")
+    assert sim.nl.esc_cap == 4
+    for _ in range(100):
+        sim.advance(1, check=False)
+        assert _pairs(sim)[0] == []
+        assert sim.nl.n_esc[None] <= 4
+    assert sim.nl.builds[None] > 3              # the set filled up and every list was rebuilt
+    assert sim.nl.repairs[None] > 3
+
+
+def test_grain_leaving_the_grid_gets_a_build_that_flags_it():
+    """A grain flying out of the domain is past skin / 2 long before; its repair sees it leave
+    the grid and falls back to a build, which sets the grid's `outside` flag without a guard
+    check."""
+    from ssf_taichi.engine import Simulation
+    b = ModelBuilder(3, WHEAT, gravity=0.0)
+    b.add_grains(np.array([[2 * D, 2 * D, 2 * D], [4 * D, 2 * D, 2 * D]]), v=[[0.0, 0, 0], [3.0, 0, 0]])
+    sim = Simulation(b.finalize((0.0,) * 3, (8 * D,) * 3), kernel="serial")
+    sim.advance(20, check=False)
+    assert sim.grid.outside[None] == -1                         # inside, ...
+    assert sim.nl.repairs[None] > 0 and sim.nl.builds[None] == 1   # ... repaired, not rebuilt
+    sim.advance(600, check=False)             # 3 m/s x 12.5 ms = 38 mm: past the grid's 25 mm
+    assert sim.grid.outside[None] == 1 and sim.nl.builds[None] > 1
