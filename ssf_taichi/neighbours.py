@@ -154,20 +154,27 @@ class VerletList:
             cut = s.radius[i] + s.radius[j] + self.skin
             d2 = (s.x[i] - s.x[j]).norm_sqr()
             if d2 < cut * cut:
-                if ti.static(self.parts):
-                    rs = s.radius[i] + s.radius[j]
-                    if d2 < rs * rs:
-                        self.n_touch[i] = self.n_touch[i] + 1
-                if j < s.n:
-                    c = self.n_nbr[i]
-                    if c < self.cap:
-                        self.nbr[i * self.cap + c] = j
-                    self.n_nbr[i] = c + 1
-                else:
-                    c = self.n_gnbr[i]
-                    if c < self.gcap:
-                        self.gnbr[i * self.gcap + c] = j
-                    self.n_gnbr[i] = c + 1
+                self._append(i, j, d2)
+
+    @ti.func
+    def _append(self, i, j, d2):
+        """j (> i, at squared distance d2) to i's pair or geometry list; counts past the
+        capacity (the overflow check) and, for the partitioned kernel, touching pairs."""
+        s = self.s
+        if ti.static(self.parts):
+            rs = s.radius[i] + s.radius[j]
+            if d2 < rs * rs:
+                self.n_touch[i] = self.n_touch[i] + 1
+        if j < s.n:
+            c = self.n_nbr[i]
+            if c < self.cap:
+                self.nbr[i * self.cap + c] = j
+            self.n_nbr[i] = c + 1
+        else:
+            c = self.n_gnbr[i]
+            if c < self.gcap:
+                self.gnbr[i * self.gcap + c] = j
+            self.n_gnbr[i] = c + 1
 
     @ti.func
     def _visit_reverse(self, j, i):
@@ -188,24 +195,11 @@ class VerletList:
         """Repair of grain p: partner j (a grain or a geometry particle) within the reach goes
         to p's list if j > p, else p goes to j's list if it is not there yet."""
         s = self.s
-        rs = s.radius[p] + s.radius[j]
-        cut = rs + REPAIR_REACH * self.skin
+        cut = s.radius[p] + s.radius[j] + REPAIR_REACH * self.skin
         d2 = (s.x[p] - s.x[j]).norm_sqr()
         if d2 < cut * cut:
             if j > p:
-                if ti.static(self.parts):
-                    if d2 < rs * rs:
-                        self.n_touch[p] = self.n_touch[p] + 1
-                if j < s.n:
-                    c = self.n_nbr[p]
-                    if c < self.cap:
-                        self.nbr[p * self.cap + c] = j
-                    self.n_nbr[p] = c + 1
-                else:
-                    c = self.n_gnbr[p]
-                    if c < self.gcap:
-                        self.gnbr[p * self.gcap + c] = j
-                    self.n_gnbr[p] = c + 1
+                self._append(p, j, d2)
             else:
                 m = self.n_nbr[j]
                 found = 0
