@@ -15,9 +15,17 @@ Contract: `VerletList(state, grid, skin, cap_pairs, cap_geometry, reverse)` owns
                                         the force work of each grain (`cost`: list entries and
                                         touching pairs, n_touch) at each build; home[i] is grain
                                         i's partition,
-  x_ref (N + NG, dim)                   positions at the last build,
-  rebuild[None]                         1 when a particle has moved more than skin / 2 since the
-                                        last build (set by `flag_moved`), or after `invalidate`,
+  x_ref (N + NG, dim)                   positions at the last build (a repaired grain's: at its
+                                        last repair),
+  rebuild[None]                         1 when every list must be rebuilt: a particle moved more
+                                        than skin / 2 since the last build (with repair on, a
+                                        geometry particle; set by `flag_moved`), a repair gave
+                                        up, or after `invalidate`,
+  pending, escaped (N), esc (ESC_CAP), n_esc, repairs
+                                        (repair on) a grain moved more than skin / 2: its list is
+                                        to be repaired; the grains repaired since the build, as
+                                        flags and as a list; repair passes done (those that fell
+                                        back to a build included),
   overflow[None]                        a grain whose list exceeded its capacity, else -1.
 `VerletList(..., partitions=P)` adds the partitions for the partitioned kernel.
 `build(sort_cells)` is a `@ti.func` made of top-level loops whose ranges are empty unless the
@@ -76,9 +84,7 @@ class VerletList:
         self.gcap = int(cap_geometry)
         self.rcap = int(cap_pairs) + 4  # j's lower neighbours: as many as its upper ones on average
         self.reverse = bool(reverse)
-        # repair needs forward lists only (the reverse lists and compact slots would go stale)
-        # and a skin (with none, every grain that moves is past skin / 2)
-        self.repair_on = bool(repair) and not self.reverse and self.skin > 0
+        self.repair_asked = bool(repair)
         self.esc_cap = int(ESC_CAP)
         n = max(state.n, 1)
         self.nbr = ti.field(ti.i32, n * self.cap)
@@ -105,6 +111,13 @@ class VerletList:
         self.repairs = ti.field(ti.i64, ())
         self.rebuild[None] = 1
         self.overflow[None] = -1
+
+    @property
+    def repair_on(self) -> bool:
+        """Repair needs forward lists (the reverse lists and compact slots would go stale) and a
+        skin (with none, every grain that moves is past skin / 2). A property of this list's own
+        layout, so that a checkpoint of another kernel cannot switch it."""
+        return self.repair_asked and not self.reverse and self.skin > 0
 
     @property
     def nbytes(self) -> int:

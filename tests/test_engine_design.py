@@ -347,6 +347,9 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     other = Simulation(model, kernel=resumed)
     other.import_state(fields, host)
     assert other.kernel == resumed and other.serial == (resumed == "serial")
+    # the list repair is the kernel's own: a serial checkpoint does not switch it on for the
+    # parallel kernel's reverse lists
+    assert other.nl.repair_on == (resumed != "parallel")
     assert other.step_count == 150
     other.advance(150)
     b = other.state()

@@ -8,6 +8,8 @@ Each test asserts what a wrong repair would break:
   on the serial and the partitioned kernel, and is deterministic;
 - more escaped grains than the set holds fall back to a full build.
 """
+import os
+
 import numpy as np
 import pytest
 
@@ -45,7 +47,7 @@ def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False):
 
 def _pairs(sim):
     """Touching pairs (grain i < grain or geometry particle j, slots) that are not in i's
-    lists, and how many pairs touch a geometry particle."""
+    lists, and how many grain pairs and grain-geometry pairs touch."""
     n, nl = sim.n, sim.nl
     x = sim.s.x.to_numpy()[:n + sim.ng]
     r = sim.s.radius.to_numpy()[:n + sim.ng]
@@ -55,7 +57,7 @@ def _pairs(sim):
     d = np.linalg.norm(x[:n, None] - x[None], axis=-1)
     i, j = np.nonzero(np.triu(d < r[:n, None] + r[None], 1))
     missing = [(a, b) for a, b in zip(i, j) if b not in (nbr[a, :cnt[a]] if b < n else gnbr[a, :gcnt[a]])]
-    return missing, int(np.count_nonzero(j >= n))
+    return missing, int(np.count_nonzero(j < n)), int(np.count_nonzero(j >= n))
 
 
 @pytest.mark.parametrize("kernel", ["serial", "partitioned"])
@@ -63,12 +65,16 @@ def test_no_contact_missed_between_builds(kernel):
     from ssf_taichi.engine import Simulation
     sim = Simulation(_gas(rod=True), kernel=kernel)
     assert sim.nl.repair_on and sim.ng == 6
+    if kernel == "partitioned":                 # one task per thread: the repair runs
+        from ssf_taichi import runtime          # between the tasks' barriers
+        from ssf_taichi.engine import MAX_PARTS
+        assert sim.parts == min(runtime.current()["threads"], MAX_PARTS) >= min(2, os.cpu_count() or 1)
     touching = rod = 0
     for _ in range(300):
         sim.advance(1, check=False)     # no guards: they rebuild every list
-        missing, on_rod = _pairs(sim)
+        missing, pairs, on_rod = _pairs(sim)
         assert missing == []
-        touching += int(np.count_nonzero(sim.s.ov_track.to_numpy()[:sim.n] > 0))
+        touching += pairs
         rod += on_rod
     assert touching > 300 and rod > 30          # grains did collide, with each other and the rod
     assert sim.nl.repairs[None] > 50            # grains were repaired, most steps ...

@@ -5,9 +5,11 @@ dt_h = 0.1 s) and sprayed water (dt_w = 1 s) coupled to the DEM, positions store
 Rerun on the stored frames (zero-order hold between them):
 - water updates only at the frame times, on the same positions: identical to round-off;
 - heat updates ten times per frame and sees the frame's contacts in between: the bed-mean rise
-  stays close (0.5 % measured; contacts change, the wall input barely does) while individual
-  grains differ (28 % of the rise RMS at this fast 20 rpm); the bounds are regression values of
-  this case, and a moving bed must make the per-grain error nonzero.
+  stays close (contacts change, the wall input barely does) while individual grains differ (at
+  this fast 20 rpm); a moving bed must make the per-grain error nonzero. The run is chaotic:
+  ten runs that differ by round-off only (dt x (1 + 0, 1e-12, 2e-12, 1e-11, 1e-10), Verlet list
+  repair on and off) gave a bed-mean error of 0.2-4.6 % of the rise and a per-grain RMS of
+  25-36 %, so the bounds leave room above those.
 """
 import math
 
@@ -60,6 +62,7 @@ def test_replay_on_a_moving_bed(ssf_cache):
     per_grain = np.sqrt(((T_r - T_c) ** 2).mean()) / rise
     mean_err = abs(T_r.mean() - T_c.mean()) / rise
     assert per_grain > 1e-4                                       # a moving bed: replay differs
-    # regression bounds of this case (measured: per grain 0.28 of the rise at 20 rpm with 1 s
-    # frames, bed mean 0.005): the bed mean is what post-processing is trusted for
-    assert per_grain < 0.45 and mean_err < 0.02
+    # bounds above the round-off spread of this chaotic case (module docstring): per grain
+    # 0.25-0.36 of the rise at 20 rpm with 1 s frames, bed mean 0.002-0.046; the bed mean is
+    # what post-processing is trusted for
+    assert per_grain < 0.5 and mean_err < 0.08
