@@ -186,7 +186,10 @@ def restore(sim, fields: dict, host: dict) -> None:
             # an attribute set after construction (a cache, a lazily recorded value)
             parent, _, name = path.rpartition(".")
             if name.isidentifier() and parent in items and items[parent][0] == "object":
-                setattr(items[parent][3], name, copy.deepcopy(value))
+                obj = items[parent][3]
+                if isinstance(getattr(type(obj), name, None), property):
+                    continue   # now derived from the object's own settings (an older checkpoint)
+                setattr(obj, name, copy.deepcopy(value))
             elif name.isidentifier() and not parent and "." not in path:
                 setattr(sim, name, copy.deepcopy(value))
     if rebuild:

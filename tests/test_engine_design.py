@@ -344,6 +344,9 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     if flags != saved:
         host = dict(host, kernel=("plain", flags), serial=("plain", flags == "serial"))
         host.update({k: ("plain", flags != "serial") for k in host if k == "nl.reverse" or k.endswith(".gather")})
+    # a checkpoint that stored the list repair's switch as a value (the first version of the
+    # repair did) restores: the switch is derived from the list's own layout now
+    host = dict(host, **{"nl.repair_on": ("plain", True)})
     other = Simulation(model, kernel=resumed)
     other.import_state(fields, host)
     assert other.kernel == resumed and other.serial == (resumed == "serial")
