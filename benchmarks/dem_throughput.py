@@ -9,7 +9,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
              shuffled with the engine's periodic reordering by cell (--order-study N ...),
   checkpoint a run's checkpoint (a bed that has mixed) in the Model's order and reordered by
              cell, alternating (--from-checkpoint PATH); or with the Verlet list repair on and
-             off (--from-checkpoint PATH --repair-study),
+             off (--from-checkpoint PATH --repair-study), or with the guards' check doing list
+             upkeep only and rebuilding every list (--from-checkpoint PATH --guard-study),
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
@@ -103,11 +104,14 @@ def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
     return rows
 
 
-def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False) -> list:
+def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False,
+                     guard_study: bool = False) -> list:
     """A run's checkpoint (a bed that has mixed, e.g. a validation run's): steps/s with the grains
     put back in the Model's order and not reordered, and reordered by cell (the default); with
     `repair_study`, reordered by cell with the Verlet list repair on (the default) and off
-    (every grain past skin / 2 rebuilds every list), alternating, three repeats."""
+    (every grain past skin / 2 rebuilds every list); with `guard_study`, reordered by cell with
+    the guards' check doing only the list upkeep the next step would do (the default) and with
+    the check that rebuilt every list (as before: `refresh`); alternating, three repeats."""
     import ast
 
     import numpy as np
@@ -120,11 +124,19 @@ def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False)
     setup = scene.build(resolve_params(scene, args["params"]), Context(seed=args.get("seed", 0), log=lambda s: None))
     rot = ck["meta"]["time_s"] * abs(setup.omega) / (2 * math.pi) if setup.omega else None
     rows = []
-    variants = ((True, True), (True, False)) if repair_study else ((False, True), (True, True))
+    # (reorder, list repair, guards' check rebuilding every list)
+    if repair_study:
+        variants = ((True, True, False), (True, False, False))
+    elif guard_study:
+        variants = ((True, True, False), (True, True, True))
+    else:
+        variants = ((False, True, False), (True, True, False))
     for k in kernels:
-        for rep in range(3 if repair_study else 2):
-            for reorder, repair in variants:
+        for rep in range(3 if (repair_study or guard_study) else 2):
+            for reorder, repair, old_guards in variants:
                 sim = Simulation(setup.model, kernel=k, list_repair=repair)
+                if old_guards:
+                    sim._maintain_lists = sim.refresh   # the check as it was: a full build
                 sim.warmup()
                 checkpoint.restore(sim, ck["fields"], ck["host"])
                 if reorder:
@@ -137,7 +149,8 @@ def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False)
                         sim.nl.invalidate()
                     sim.reorder_every = 0
                 label = ("reordered by cell" if reorder else "Model order") + (
-                    (", list repair " + ("on" if repair else "off")) if repair_study else "")
+                    (", list repair " + ("on" if repair else "off")) if repair_study else "") + (
+                    (", guards " + ("rebuild" if old_guards else "upkeep only")) if guard_study else "")
                 c0 = (sim.step_count, int(sim.nl.builds[None]), int(sim.nl.repairs[None]))
                 sec = time_steps(sim, steps, repeats=1)
                 row = _row(f"{args['scene']} checkpoint ({rot:.2f} rot) {label}" if rot is not None
@@ -329,6 +342,9 @@ def main(argv=None):
                     help="a run's checkpoint.npz (a mixed bed): Model order against reordered by cell")
     ap.add_argument("--repair-study", action="store_true",
                     help="with --from-checkpoint: Verlet list repair on and off, alternating")
+    ap.add_argument("--guard-study", action="store_true",
+                    help="with --from-checkpoint: the guards' check doing list upkeep only and "
+                         "rebuilding every list (as before), alternating")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -341,7 +357,7 @@ def main(argv=None):
     for n in a.order_study:
         rows += bench_order(n, a.steps, a.settle_time, a.kernels)
     if a.from_checkpoint:
-        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels, a.repair_study)
+        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels, a.repair_study, a.guard_study)
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))

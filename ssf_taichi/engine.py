@@ -26,8 +26,9 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
   - Every `check_every` steps (and at the end of each `advance`) the guards run: NaN/inf,
     overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
     unless `track_overlap=False`, else seen at the checks only), kinetic-energy
-    runaway, a particle outside the grid box, grid-cell or neighbour-list overflow; each raises
-    `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
+    runaway, a particle outside the grid box, grid-cell or neighbour-list overflow (as of the
+    last list build: a check does only the list upkeep the next step would do, so it leaves the
+    run's state as it was); each raises `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
   - every `reorder_every` steps (default on the CPU: REORDER_EVERY from REORDER_ABOVE grains,
     when every module allows it) the grains are sorted in memory by grid cell (reorder.py) if
@@ -549,6 +550,18 @@ class Simulation:
                              int(self.integrator.moves_geometry))
         self._refreshed_key = key
 
+    def _maintain_lists(self):
+        """For the guards: the list upkeep the next step would do anyway, done now (geometry to
+        t, a repair or a build only if a particle past skin / 2 or an invalidation asked for
+        one), so that a check leaves the run's state as it was. The grid's flags (a particle
+        outside the grid box, a cell over capacity) are then those of the last build, when no
+        particle had moved more than skin / 2 from where it is. Frozen and replayed beds (whose
+        positions are set from outside) refresh as before."""
+        if self.frozen:
+            self.refresh()
+            return
+        self._rebuild_kernel(self.t, self.dt, int(self.integrator.moves_geometry))
+
     @property
     def contacts_key(self):
         return self.integrator.contacts_key()
@@ -647,8 +660,7 @@ class Simulation:
     def advance(self, n_steps: int, check: bool = True, stop=None) -> int:
         """Integrate n_steps steps, running module updates and guards on their triggers, then
         the guards. `stop()` (optional), asked between step chunks (at most check_every steps
-        apart), ends the advance early, without the final guards (their list rebuild would make
-        the state differ from a run that went on). Returns the steps done."""
+        apart), ends the advance early, without the final guards. Returns the steps done."""
         if check:
             done = self.schedule.advance(self, n_steps, self._steps, stop)
             if done == n_steps:
@@ -667,7 +679,7 @@ class Simulation:
 
     def check(self) -> dict:
         """Run the guards; raise SimulationError on any violation. Returns the diagnostics."""
-        self.refresh()
+        self._maintain_lists()
         step, t = self.step_count, self.t
         out = self.grid.outside[None]
         if out >= 0:

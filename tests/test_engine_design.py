@@ -53,7 +53,8 @@ def _run(model, kernel, steps=600):
 def test_kernels_are_deterministic(bed, kernel):
     a, sim = _run(bed, kernel)
     b, _ = _run(bed, kernel)
-    assert sim.nl.builds[None] > 1                       # the list was rebuilt during the run
+    # the list was rebuilt (or, with the serial and partitioned kernels, repaired) during the run
+    assert sim.nl.builds[None] > 1 or sim.nl.repairs[None] > 1
     for k in ("x", "v", "w"):
         np.testing.assert_array_equal(a[k], b[k])
 

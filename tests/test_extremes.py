@@ -244,9 +244,9 @@ def test_each_runtime_guard_names_step_time_and_particle():
     sim.set_velocities(zero)
     x = x0.copy()
     x[2] = x[1] + [0.4 * D_P, 0.0]                   # 60 % overlap (limit 0.5)
-    sim.x.from_numpy(x)
+    sim.set_positions(x)
     assert expect("overlap 0.6").particle in (1, 2)
-    sim.x.from_numpy(x0)
+    sim.set_positions(x0)
     sim.set_velocities(np.full((3, 2), 50.0))
     expect("kinetic energy .* runaway limit", particle=False)
     sim.set_velocities(zero)
@@ -255,14 +255,14 @@ def test_each_runtime_guard_names_step_time_and_particle():
     x = x0.copy()
     x[:, 0] = cell[0] + h * np.array([0.1, 0.5, 0.9])
     x[:, 1] = cell[1] + 0.5 * h
-    sim.x.from_numpy(x)
+    sim.set_positions(x)
     expect("grid cell .* above its capacity 2", particle=False)
     # (the grid flags stay set once raised: a fresh simulation for the last guard)
     sim = Simulation(model)
     sim.advance(10)
     x = x0.copy()
     x[0] = [1.0, 0.0]
-    sim.x.from_numpy(x)
+    sim.set_positions(x)
     assert expect("left the domain").particle == 0
 
 

@@ -129,3 +129,24 @@ def test_grain_leaving_the_grid_gets_a_build_that_flags_it():
     assert sim.nl.repairs[None] > 0 and sim.nl.builds[None] == 1   # ... repaired, not rebuilt
     sim.advance(600, check=False)             # 3 m/s x 12.5 ms = 38 mm: past the grid's 25 mm
     assert sim.grid.outside[None] == 1 and sim.nl.builds[None] > 1
+
+
+@pytest.mark.parametrize("kernel", ["serial", "partitioned", "parallel"])
+def test_guard_checks_leave_the_run_as_it_was(kernel):
+    """The guards' check does only the list upkeep the next step would do (a repair or a build
+    if a particle asked for one): a run checked every 25 steps follows, bit for bit and with the
+    same builds, the run checked only at its end (a check that rebuilt every list, as before,
+    added a build per check and changed the sums)."""
+    from ssf_taichi.engine import Simulation
+    model = _gas(speed=0.05, fast=(3, 100), rod=True)
+    runs = []
+    for every in (25, 10 ** 6):
+        sim = Simulation(model, kernel=kernel, check_every=every)
+        sim.advance(600)
+        runs.append((sim.state(), sim.nl.builds[None], sim.nl.repairs[None]))
+    (a, builds_a, rep_a), (b, builds_b, rep_b) = runs
+    assert builds_a == builds_b and rep_a == rep_b
+    assert builds_a < 600 // 25                 # fewer builds than checks: the check adds none
+    for k in ("x", "v", "w"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert np.abs(a["x"] - model.x).max() > 0.5 * D   # the fast grains did travel

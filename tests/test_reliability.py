@@ -471,8 +471,7 @@ def test_bonded_bed_resumes_exactly_in_process(tmp_path, ssf_cache, monkeypatch)
 def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_cache, monkeypatch):
     """`--extend` takes a finished run on to a longer total length at its own cadence: the
     outputs are those of a run started with the longer length (same sample times and frames,
-    values to round-off: the finished run's final guard check rebuilt its neighbour list where
-    the longer run did not), without the extra sample the short run took at its end."""
+    values to round-off: 1.5e-16 m in the positions), without the extra sample the short run took at its end."""
     from ssf_taichi import checkpoint
     from ssf_taichi.run import run_scene
     from scenes import drum2d

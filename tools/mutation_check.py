@@ -92,7 +92,7 @@ FIRST_TESTS = {
     "ssf_taichi/analysis/pept.py": ("tests/test_mixer.py",),
     "ssf_taichi/neighbours.py": ("tests/test_list_repair.py", "tests/test_engine_design.py",
                                  "tests/test_grid.py"),
-    "ssf_taichi/engine.py": ("tests/test_engine_design.py",),
+    "ssf_taichi/engine.py": ("tests/test_engine_design.py", "tests/test_list_repair.py"),
     "ssf_taichi/forces.py": ("tests/test_forces_motion.py", "tests/test_engine_design.py"),
     "ssf_taichi/twophase/solver.py": ("tests/test_twophase.py",),
     "ssf_taichi/twophase/grid.py": ("tests/test_twophase.py",),
@@ -565,6 +565,17 @@ MUTANTS: tuple[Mutant, ...] = (
       "                if q < 0:\n                    self._repair_pair(p, q)",
       "grains repaired earlier (their grid cells stale) are not searched: two escaped grains that "
       "meet are not in any list"),
+    M("neighbours.pending_reset_in_loop", NB,
+      "            self.n_esc[None] = 0\n        if active:\n",
+      "            self.n_esc[None] = 0\n            self.pending[None] = 0\n        if active:\n",
+      "the build's reset of the repair flag back in a loop: Taichi then drops the repair's own "
+      "reset in a kernel that repairs and builds, and each check or host rebuild leaves a "
+      "repair pending"),
+    M("engine.check_rebuilds_lists", E,
+      "        self._maintain_lists()\n        step, t = self.step_count, self.t",
+      "        self.refresh()\n        step, t = self.step_count, self.t",
+      "the guards' check rebuilds every list again: a build per check, and a checked run no "
+      "longer follows an unchecked one bit for bit"),
     M("neighbours.slot_padded", NB,
       "return self.off[i] + k",
       "return i * self.cap + k",

@@ -109,6 +109,8 @@ def snapshot(sim) -> dict:
 
 def restore(sim, snap: dict) -> None:
     sim.x.from_numpy(snap["x"])
+    sim.positions_version += 1
+    sim.nl.invalidate()          # positions set from outside: the next step rebuilds the list
     sim.set_velocities(snap["v"], snap.get("w"))
     sim.step_count = snap["step"]
 
