@@ -176,22 +176,48 @@ def rpm_ratios(out: Path, top_study=TOP_STUDY_M) -> dict:
     return res
 
 
+def entropy_series(out: Path, keep: Path | None = None) -> dict:
+    """{case: (label, substrate, rotations, entropy)} of every case folder in `out` (finished or
+    not), merged with the series kept in the CSV `keep` (columns case, label, substrate,
+    rotations, entropy) for cases whose folder is gone or holds a shorter run: run folders do
+    not always outlive a machine, the figure's data do."""
+    series = {}
+    if keep is not None and keep.is_file():
+        rows = np.genfromtxt(keep, delimiter=",", names=True, dtype=None, encoding="utf-8")
+        for case in dict.fromkeys(np.atleast_1d(rows["case"]).tolist()):
+            r = np.atleast_1d(rows)[np.atleast_1d(rows["case"]) == case]
+            series[case] = (str(r["label"][0]), str(r["substrate"][0]), r["rotations"].astype(float),
+                            r["entropy"].astype(float))
+    for d in sorted(p for p in out.glob("case*") if (p / "metrics.csv").is_file()):
+        data = np.atleast_1d(np.genfromtxt(d / "metrics.csv", delimiter=",", names=True))
+        if data.size < 2:
+            continue
+        if d.name in series and series[d.name][2][-1] > data["rotations"][-1]:
+            continue     # the kept series is longer
+        ps = json.loads((d / "summary.json").read_text()).get("parameters_si", {})
+        rpm = abs(ps.get("omega_rad_s", 0.0)) * 60 / (2 * np.pi)
+        label = (f"{ps.get('substrate', '?')}; {rpm:.0f} rpm; {1e3 * ps.get('blade_width_m', 0):.0f} mm blade"
+                 + ("" if ps.get("wall_friction", True) else "; no wall friction"))
+        series[d.name] = (label, str(ps.get("substrate", "?")), data["rotations"], data["entropy"])
+    return series
+
+
 def plot_entropy(out: Path, path: Path) -> Path:
-    """Entropy of mixing against blade rotations of every case folder in `out` (finished or
-    not; as thesis Fig. 4.10), one line per case, labelled by substrate, rpm and blade width."""
+    """Entropy of mixing against blade rotations of every case (as thesis Fig. 4.10), one line
+    per case, labelled by substrate, rpm and blade width: the case folders in `out` merged with
+    the series kept beside the figure (`path` with .csv, rewritten with the merged series)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    keep = path.with_suffix(".csv")
+    series = entropy_series(out, keep)
+    if not series:
+        raise SystemExit(f"no case folder with metrics in {out} and no series in {keep}")
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    for d in sorted(p for p in out.glob("case*") if (p / "metrics.csv").is_file()):
-        data = np.genfromtxt(d / "metrics.csv", delimiter=",", names=True)
-        if data.size < 2:
-            continue
-        ps = json.loads((d / "summary.json").read_text()).get("parameters_si", {})
-        rpm = abs(ps.get("omega_rad_s", 0.0)) * 60 / (2 * np.pi)
-        label = (f"{d.name}: {ps.get('substrate', '?')}, {rpm:.0f} rpm, {1e3 * ps.get('blade_width_m', 0):.0f} mm blade"
-                 + ("" if ps.get("wall_friction", True) else ", no wall friction"))
-        ax.plot(data["rotations"], data["entropy"], "-" if ps.get("substrate") == "wheat" else "--", label=label)
+    for case in sorted(series):
+        label, substrate, rot, ent = series[case]
+        ok = np.isfinite(ent)
+        ax.plot(rot[ok], ent[ok], "-" if substrate == "wheat" else "--", label=f"{case}: {label}")
     ax.axhline(0.87, color="0.6", lw=0.8, ls=":")
     ax.text(0.2, 0.875, "thesis plateau 0.87 (wheat, 30-40 rotations)", fontsize=7, color="0.4")
     ax.set_xlabel("blade rotations")
@@ -203,6 +229,13 @@ def plot_entropy(out: Path, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+    with open(keep, "w") as f:
+        f.write("case,label,substrate,rotations,entropy\n")
+        for case in sorted(series):
+            label, substrate, rot, ent = series[case]
+            for a, b in zip(rot, ent):
+                if np.isfinite(b):
+                    f.write(f"{case},{label},{substrate},{a:.4f},{b:.5f}\n")
     return path
 
 

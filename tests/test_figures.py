@@ -1,0 +1,53 @@
+"""The figures' data outlive the run folders: benchmarks/validate_mixer.py --plot merges the
+case folders it finds with the series kept beside the figure (a CSV), the longer series of a
+case winning, and rewrites the CSV."""
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _validate_mixer():
+    spec = importlib.util.spec_from_file_location("validate_mixer", ROOT / "benchmarks" / "validate_mixer.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _case(out: Path, name: str, rotations, rpm=5.0):
+    d = out / name
+    d.mkdir(parents=True)
+    ent = 0.1 + 0.05 * np.asarray(rotations)
+    rows = "\n".join(f"{r},{e}" for r, e in zip(rotations, ent))
+    (d / "metrics.csv").write_text("rotations,entropy\n" + rows + "\n")
+    ps = dict(omega_rad_s=-rpm * 2 * np.pi / 60, substrate="wheat", blade_width_m=0.02)
+    (d / "summary.json").write_text(json.dumps(dict(parameters_si=ps)))
+    return ent
+
+
+def test_entropy_figure_keeps_series_of_folders_gone(tmp_path):
+    vm = _validate_mixer()
+    out, png = tmp_path / "runs", tmp_path / "fig" / "entropy.png"
+    _case(out, "case3", [0.0, 1.0, 2.0, 3.0])
+    _case(out, "case4", [0.0, 0.5, 1.0], rpm=1.0)
+    vm.plot_entropy(out, png)
+    assert png.stat().st_size > 0
+    kept = png.with_suffix(".csv")
+    # a later machine: case 3's folder is gone, case 4's holds a longer run, case 1 is new
+    other = tmp_path / "later"
+    ent4 = _case(other, "case4", [0.0, 0.5, 1.0, 1.5, 2.0], rpm=1.0)
+    _case(other, "case1", [0.0, 1.0])
+    _case(other, "case3", [0.0, 1.0])        # a shorter case 3 than the one kept
+    s = vm.entropy_series(other, kept)
+    assert sorted(s) == ["case1", "case3", "case4"]
+    np.testing.assert_allclose(s["case3"][2], [0, 1, 2, 3])        # the kept, longer series
+    np.testing.assert_allclose(s["case4"][2], [0, 0.5, 1, 1.5, 2])  # the folder's, longer
+    np.testing.assert_allclose(s["case4"][3], ent4)
+    assert s["case4"][0] == "wheat; 1 rpm; 20 mm blade" and s["case4"][1] == "wheat"
+    vm.plot_entropy(other, png)
+    again = vm.entropy_series(tmp_path / "nothing", kept)           # the CSV alone
+    assert sorted(again) == ["case1", "case3", "case4"]
+    np.testing.assert_allclose(again["case4"][3], ent4, atol=1e-5)
