@@ -26,9 +26,10 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
   - Every `check_every` steps (and at the end of each `advance`) the guards run: NaN/inf,
     overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
     unless `track_overlap=False`, else seen at the checks only), kinetic-energy
-    runaway, a particle outside the grid box, grid-cell or neighbour-list overflow (as of the
-    last list build: a check does only the list upkeep the next step would do, so it leaves the
-    run's state as it was); each raises `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
+    runaway, a particle outside the grid box, grid-cell overflow (both for the positions as
+    they are), neighbour-list overflow (at the last build or repair); a check does only the
+    list upkeep the next step would do, so it leaves the run's state as it was; each raises
+    `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
   - every `reorder_every` steps (default on the CPU: REORDER_EVERY from REORDER_ABOVE grains,
     when every module allows it) the grains are sorted in memory by grid cell (reorder.py) if
@@ -372,9 +373,10 @@ class Simulation:
 
     @ti.kernel
     def _rebuild_kernel(self, t: ti.f64, dt: ti.f64, geometry: ti.i32):
-        """Geometry to time t (if `geometry`) and the list rebuilt if flagged, in its own launch:
-        for the parallel kernel (only when flagged: each parallel loop costs a thread-pool
-        round trip even when empty, ~70 us with 2 threads here) and for `refresh`."""
+        """Geometry to time t (if `geometry`) and the list repaired or rebuilt if flagged, in its
+        own launch: for the parallel and partitioned kernels (only when flagged: each parallel
+        loop costs a thread-pool round trip even when empty, ~70 us with 2 threads here), for
+        `refresh` and for the guards' upkeep (`_maintain_lists`)."""
         if ti.static(self.ng > 0):
             if geometry:
                 self._move_geometry(t, dt)
@@ -540,27 +542,36 @@ class Simulation:
         return self.t0 + self.step_count * self.dt
 
     def refresh(self):
-        """Bring geometry, grid and neighbour list to the current time (for modules, guards);
-        on a frozen bed only when something moved since the last refresh."""
+        """Bring geometry, grid and neighbour list to the current time, every list rebuilt (for
+        modules, and the guards of a frozen or replayed bed); on a frozen bed only when
+        something moved since the last refresh."""
         key = self.integrator.contacts_key()
         if key is not None and key == getattr(self, "_refreshed_key", None):
             return
         self.nl.invalidate()
-        self._rebuild_kernel(self.t, self.dem_dt if self.frozen else self.dt,
-                             int(self.integrator.moves_geometry))
+        self._upkeep(self.dem_dt if self.frozen else self.dt)
         self._refreshed_key = key
+
+    def _upkeep(self, dt: float):
+        """Geometry to the present time, then the list repair or build if flagged."""
+        self._rebuild_kernel(self.t, dt, int(self.integrator.moves_geometry))
 
     def _maintain_lists(self):
         """For the guards: the list upkeep the next step would do anyway, done now (geometry to
         t, a repair or a build only if a particle past skin / 2 or an invalidation asked for
-        one), so that a check leaves the run's state as it was. The grid's flags (a particle
-        outside the grid box, a cell over capacity) are then those of the last build, when no
-        particle had moved more than skin / 2 from where it is. Frozen and replayed beds (whose
-        positions are set from outside) refresh as before."""
+        one), so that a check leaves the run's state as it was, then the grid's flags (a
+        particle outside the grid box, a cell over capacity) raised for the positions as they
+        are (`CellGrid.recount`: repaired grains sit in their cells of the last build). Frozen
+        and replayed beds (whose positions are set from outside) refresh as before."""
         if self.frozen:
             self.refresh()
             return
-        self._rebuild_kernel(self.t, self.dt, int(self.integrator.moves_geometry))
+        self._upkeep(self.dt)
+        self._recount_kernel()
+
+    @ti.kernel
+    def _recount_kernel(self):
+        self.grid.recount(self.s.x, self.s.nt)
 
     @property
     def contacts_key(self):
@@ -688,11 +699,14 @@ class Simulation:
                                   f"(position {[round(float(c), 5) for c in xo]})", step, t, self.grain_id(out))
         cell = self.grid.overflow_cell[None]
         if cell >= 0:
-            first = self.grid.start[cell]
+            held = max(int(self.grid.count[cell]), int(self.grid.fill[cell]))
+            cells = self._cells_now()
+            inside = np.nonzero(cells == cell)[0]
+            who = int(inside[0]) if inside.size else int(self.grid.sorted[self.grid.start[cell]])
             raise SimulationError(
-                f"grid cell {cell} holds {self.grid.count[cell]} particles, above its capacity "
+                f"grid cell {cell} holds {held} particles, above its capacity "
                 f"{self.grid.capacity} (grid_cell_capacity): particles are crushed together",
-                step, t, self.grain_id(self.grid.sorted[first]))
+                step, t, self.grain_id(who))
         nover = self.nl.overflow[None]
         if nover >= 0:
             raise SimulationError(
@@ -726,6 +740,14 @@ class Simulation:
                               neighbour_builds=int(self.nl.builds[None]),
                               neighbour_repairs=int(self.nl.repairs[None]))
         return self.last_diag
+
+    def _cells_now(self) -> np.ndarray:
+        """Flat grid cell of every particle (slots) at its present position (host; for errors)."""
+        g = self.grid
+        x = self.s.x.to_numpy()[:self.nt]
+        k = np.floor((x - np.asarray(g.lo)) / g.cell_size).astype(np.int64)
+        k = np.clip(k, 1, np.asarray(g.shape) - 2)
+        return np.ravel_multi_index(tuple(k.T), g.shape)
 
     def diagnostics(self) -> dict:
         """Diagnostics of the current state (the last check's if it is current)."""

@@ -6,7 +6,8 @@ Contract: `CellGrid(lo, hi, cell_size, n_items, capacity)` owns the fields
   sorted  (n_items,)    particle ids grouped by cell, ascending id inside each cell,
   pcell   (n_items,)    cell of each particle,
 and flags `overflow_cell[None]` (a cell whose count exceeded `capacity`, else -1) and
-`outside[None]` (a particle outside the grid box, else -1, counted in the nearest edge cell).
+`outside[None]` (a particle outside the grid box, else -1, counted in the nearest edge cell),
+raised by `build` and by `recount` (the positions as they are, between builds).
 `build(x, n)` is a `@ti.func` made of top-level loops, so a kernel can call it once per step
 (parallel) or inside a serial step loop (fused small-N mode). `for_each_neighbour(i, body, ctx)`
 is the one neighbour iterator: the Verlet list (neighbours.py) and the contact set of the
@@ -144,6 +145,23 @@ class CellGrid:
                     self.sorted[s0 + b + 1] = self.sorted[s0 + b]
                     b -= 1
                 self.sorted[s0 + b + 1] = key
+
+    @ti.func
+    def recount(self, x: ti.template(), n: ti.i32):
+        """The flags of the first n positions of x as they are now, without a build (the run-time
+        guards between builds): `outside` for a particle outside the interior cells,
+        `overflow_cell` for a cell holding more than `capacity` (counted in the scratch `fill`,
+        which only a build uses; `count`, `start`, `sorted` and `pcell` stay the last build's).
+        Flags are only ever raised (atomic max), as by a build."""
+        for c in range(self.n_cells):
+            self.fill[c] = 0
+        for i in range(n):
+            c, inside = self.cell_coord(x[i])
+            if not inside:
+                ti.atomic_max(self.outside[None], i)
+            f = self.flat(c)
+            if ti.atomic_add(self.fill[f], 1) == self.capacity:
+                ti.atomic_max(self.overflow_cell[None], f)
 
     @ti.func
     def for_each_neighbour(self, i, body: ti.template(), ctx: ti.template()):

@@ -341,11 +341,12 @@ class VerletList:
         for _ in range(active):   # one iteration: the repaired grains' set emptied
             for e in range(self.n_esc[None]):
                 self.escaped[self.esc[e]] = 0
-            self.n_esc[None] = 0
         if active:
-            # not in the loop above: Taichi 1.7.4 drops a scalar store of an earlier loop
-            # (repair's pending = 0) when a later loop of the same kernel stores the same
-            # scalar, even if that loop runs no iteration (tests/test_list_repair.py)
+            # scalar resets here, not in the loop above: Taichi 1.7.4 drops a scalar store of
+            # an earlier loop (repair's pending = 0) when a later loop of the same kernel
+            # stores the same scalar, even if that loop runs no iteration
+            # (tests/test_list_repair.py::test_repair_clears_its_flag_in_a_kernel_that_also_builds)
+            self.n_esc[None] = 0
             self.pending[None] = 0
             self.rebuild[None] = 0
             self.builds[None] += 1

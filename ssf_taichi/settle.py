@@ -33,7 +33,7 @@ def _key(model, max_time_s, ke_per_grain_J, dt, kind: str = "settle") -> str:
             h.update(np.ascontiguousarray(a).tobytes())
     meta = dict(walls=[w.describe() for w in model.walls], material=model.material.as_dict(),
                 gravity=model.gravity, t=max_time_s, ke=ke_per_grain_J, dt=dt,
-                precision=runtime.current()["precision"], v=3)
+                precision=runtime.current()["precision"], v=4)
     if kind != "settle":
         meta.update(kind=kind, motions=[repr(m) for m in model.motions])
     h.update(json.dumps(meta, sort_keys=True, default=str).encode())

@@ -42,19 +42,20 @@ def bed():
     return _bed()
 
 
-def _run(model, kernel, steps=600):
+def _run(model, kernel, steps=600, **kw):
     from ssf_taichi.engine import Simulation
-    sim = Simulation(model, kernel=kernel)
+    sim = Simulation(model, kernel=kernel, **kw)
     sim.advance(steps)
     return sim.state(), sim
 
 
 @pytest.mark.parametrize("kernel", ["serial", "parallel", "partitioned"])
 def test_kernels_are_deterministic(bed, kernel):
-    a, sim = _run(bed, kernel)
-    b, _ = _run(bed, kernel)
-    # the list was rebuilt (or, with the serial and partitioned kernels, repaired) during the run
-    assert sim.nl.builds[None] > 1 or sim.nl.repairs[None] > 1
+    """Through full rebuilds (list repair off: the repair's own determinism is in
+    tests/test_list_repair.py)."""
+    a, sim = _run(bed, kernel, list_repair=False)
+    b, _ = _run(bed, kernel, list_repair=False)
+    assert sim.nl.builds[None] > 1                       # the list was rebuilt during the run
     for k in ("x", "v", "w"):
         np.testing.assert_array_equal(a[k], b[k])
 

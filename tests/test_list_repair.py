@@ -21,10 +21,11 @@ pytestmark = pytest.mark.usefixtures("ti_cpu")
 D = WHEAT.d_p
 
 
-def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False):
+def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False, turning=False):
     """n_side^3 grains on a loose lattice in a closed box, no gravity, random velocities of
     `speed` (m/s, per component), the grains `fast` at 10 times that; with `rod`, the lattice
-    column through the middle is a fixed rod of geometry particles instead."""
+    column through the middle is a rod of geometry particles instead, fixed or (`turning`)
+    circling a vertical axis one grain diameter away at 20 rad/s."""
     rng = np.random.default_rng(seed)
     g = (np.arange(n_side) + 0.5) * 1.15 * D
     x = np.array(np.meshgrid(g, g, g, indexing="ij")).reshape(3, -1).T
@@ -34,7 +35,13 @@ def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False):
     b = ModelBuilder(3, WHEAT.with_(rotation=True), gravity=0.0)
     if rod:
         mid = (np.abs(x[:, 0] - g[n_side // 2]) < 0.2 * D) & (np.abs(x[:, 1] - g[n_side // 2]) < 0.2 * D)
-        b.add_geometry(x[mid])
+        if turning:
+            from ssf_taichi.walls import Rotation
+            c = g[n_side // 2]
+            b.add_geometry(x[mid], motion=b.add_motion(
+                Rotation(center=(c - D, c, 0.0), omega=20.0, axis=(0.0, 0.0, 1.0))))
+        else:
+            b.add_geometry(x[mid])
         x, v = x[~mid], v[~mid]
     b.add_grains(x, v=v, w=rng.normal(0, 20, x.shape))
     side = n_side * 1.15 * D
@@ -71,7 +78,7 @@ def test_no_contact_missed_between_builds(kernel):
         assert sim.parts == min(runtime.current()["threads"], MAX_PARTS) >= min(2, os.cpu_count() or 1)
     touching = rod = 0
     for _ in range(300):
-        sim.advance(1, check=False)     # no guards: they rebuild every list
+        sim.advance(1, check=False)
         missing, pairs, on_rod = _pairs(sim)
         assert missing == []
         touching += pairs
@@ -133,20 +140,89 @@ def test_grain_leaving_the_grid_gets_a_build_that_flags_it():
 
 @pytest.mark.parametrize("kernel", ["serial", "partitioned", "parallel"])
 def test_guard_checks_leave_the_run_as_it_was(kernel):
-    """The guards' check does only the list upkeep the next step would do (a repair or a build
-    if a particle asked for one): a run checked every 25 steps follows, bit for bit and with the
-    same builds, the run checked only at its end (a check that rebuilt every list, as before,
-    added a build per check and changed the sums)."""
+    """The guards' check does only the list upkeep the next step would do (geometry to the
+    present time, a repair or a build if a particle asked for one): a run checked after every step
+    follows, bit for bit and with the same builds and repairs, the same run in the same one-step
+    chunks checked only at its end, with a rod of geometry particles turning through the grains
+    (a check that rebuilt every list, as before, added a build per check and changed the sums)."""
     from ssf_taichi.engine import Simulation
-    model = _gas(speed=0.05, fast=(3, 100), rod=True)
-    runs = []
-    for every in (25, 10 ** 6):
+    from ssf_taichi.schedule import EverySteps
+    model = _gas(speed=0.05, fast=(3, 50, 100, 150, 171), rod=True, turning=True)
+    runs, asked = [], []
+    for every in (1, 10 ** 6):
         sim = Simulation(model, kernel=kernel, check_every=every)
+        if every == 1:
+            upkeep = sim._maintain_lists
+
+            def recorded(upkeep=upkeep, sim=sim):
+                asked.append(int(sim.nl.rebuild[None]) + int(sim.nl.pending[None]))
+                upkeep()
+            sim._maintain_lists = recorded
+        else:
+            sim.schedule.add(EverySteps(1), lambda s: None, name="chunks")   # the same chunks
         sim.advance(600)
         runs.append((sim.state(), sim.nl.builds[None], sim.nl.repairs[None]))
     (a, builds_a, rep_a), (b, builds_b, rep_b) = runs
+    assert len(asked) >= 600 and sum(k > 0 for k in asked) >= 3    # checks with upkeep to do
     assert builds_a == builds_b and rep_a == rep_b
-    assert builds_a < 600 // 25                 # fewer builds than checks: the check adds none
+    assert builds_a < 600 // 10                 # far fewer builds than checks: the check adds none
     for k in ("x", "v", "w"):
         np.testing.assert_array_equal(a[k], b[k])
     assert np.abs(a["x"] - model.x).max() > 0.5 * D   # the fast grains did travel
+
+
+def test_repair_clears_its_flag_in_a_kernel_that_also_builds():
+    """The host's repair-or-build launch (`_rebuild_kernel`, the guards' upkeep and the
+    partitioned kernel's) clears the repair flag: Taichi 1.7.4 dropped the repair's own reset
+    when the build's loop also reset it, and every later step repaired again."""
+    from ssf_taichi.engine import Simulation
+    sim = Simulation(_gas(speed=0.05, fast=(3, 100)), kernel="serial")
+    nl = sim.nl
+    for _ in range(400):
+        sim.advance(1, check=False)
+        if nl.pending[None] == 1 and nl.rebuild[None] == 0:
+            break
+    assert nl.pending[None] == 1 and nl.rebuild[None] == 0     # a grain asks for a repair
+    rep, builds = nl.repairs[None], nl.builds[None]
+    sim._rebuild_kernel(sim.t, sim.dt, 0)
+    assert nl.repairs[None] == rep + 1 and nl.builds[None] == builds
+    assert nl.pending[None] == 0
+    sim._rebuild_kernel(sim.t, sim.dt, 0)                      # nothing left to do
+    assert nl.repairs[None] == rep + 1
+    nl.pending[None] = 1
+    nl.invalidate()                                            # a build instead clears it too
+    sim._rebuild_kernel(sim.t, sim.dt, 0)
+    assert nl.builds[None] == builds + 1 and nl.pending[None] == 0 and nl.n_esc[None] == 0
+
+
+def test_guards_see_the_positions_as_they_are_between_builds():
+    """Between builds the guards recount the grid for the present positions (repaired grains
+    sit in their cells of the last build): a crowd in one cell and a grain outside the grid
+    box are reported although no list was rebuilt (positions written straight into the field
+    here, so that nothing flags a build)."""
+    from ssf_taichi.engine import Simulation
+    from ssf_taichi.errors import SimulationError
+    b = ModelBuilder(2, WHEAT, gravity=0.0)
+    b.add_grains(np.array([[2.0, 2.0], [5.0, 2.0], [8.0, 2.0]]) * D)
+    model = b.finalize((0.0, 0.0), (12 * D, 12 * D), cell_size=3 * D, cell_capacity=2, check_overlap=False)
+    sim = Simulation(model, kernel="serial", overlap_limit=1e9)
+    sim.advance(5)
+    builds = sim.nl.builds[None]
+    x = sim.s.x.to_numpy()
+    h, lo = sim.grid.cell_size, np.asarray(sim.grid.lo)
+    cell = lo + h * (np.floor((x[1] - lo) / h) + 0.5)
+    crowd = x.copy()
+    crowd[:, 0] = cell[0] + h * np.array([-0.3, 0.0, 0.3])
+    crowd[:, 1] = cell[1]
+    sim.s.x.from_numpy(crowd)
+    with pytest.raises(SimulationError, match="above its capacity") as ei:
+        sim.check()
+    assert sim.nl.builds[None] == builds and ei.value.particle in (0, 1, 2)
+    sim = Simulation(model, kernel="serial", overlap_limit=1e9)
+    sim.advance(5)
+    out = sim.s.x.to_numpy()
+    out[2, 0] = sim.grid.lo[0] + 0.5 * h          # in the grid's empty margin layer of cells
+    sim.s.x.from_numpy(out)
+    with pytest.raises(SimulationError, match="left the domain") as ei:
+        sim.check()
+    assert sim.nl.builds[None] == builds and ei.value.particle == 2

@@ -90,6 +90,7 @@ FIRST_TESTS = {
     "scenes/bonds2d.py": ("tests/test_bonds.py",),
     "ssf_taichi/mixer.py": ("tests/test_mixer.py",),
     "ssf_taichi/analysis/pept.py": ("tests/test_mixer.py",),
+    "ssf_taichi/grid.py": ("tests/test_list_repair.py", "tests/test_grid.py"),
     "ssf_taichi/neighbours.py": ("tests/test_list_repair.py", "tests/test_engine_design.py",
                                  "tests/test_grid.py"),
     "ssf_taichi/engine.py": ("tests/test_engine_design.py", "tests/test_list_repair.py"),
@@ -566,8 +567,8 @@ MUTANTS: tuple[Mutant, ...] = (
       "grains repaired earlier (their grid cells stale) are not searched: two escaped grains that "
       "meet are not in any list"),
     M("neighbours.pending_reset_in_loop", NB,
-      "            self.n_esc[None] = 0\n        if active:\n",
-      "            self.n_esc[None] = 0\n            self.pending[None] = 0\n        if active:\n",
+      "                self.escaped[self.esc[e]] = 0\n        if active:\n",
+      "                self.escaped[self.esc[e]] = 0\n            self.pending[None] = 0\n        if active:\n",
       "the build's reset of the repair flag back in a loop: Taichi then drops the repair's own "
       "reset in a kernel that repairs and builds, and each check or host rebuild leaves a "
       "repair pending"),
@@ -576,6 +577,15 @@ MUTANTS: tuple[Mutant, ...] = (
       "        self.refresh()\n        step, t = self.step_count, self.t",
       "the guards' check rebuilds every list again: a build per check, and a checked run no "
       "longer follows an unchecked one bit for bit"),
+    M("engine.guards_skip_recount", E,
+      "        self._upkeep(self.dt)\n        self._recount_kernel()",
+      "        self._upkeep(self.dt)",
+      "the guards read the grid flags of the last build only: a crowd of repaired grains or a "
+      "grain in the grid's margin goes unreported until the next build"),
+    M("grid.recount_capacity_off_by_one", "ssf_taichi/grid.py",
+      "if ti.atomic_add(self.fill[f], 1) == self.capacity:",
+      "if ti.atomic_add(self.fill[f], 1) == self.capacity + 1:",
+      "the recount lets a cell hold one particle more than its capacity"),
     M("neighbours.slot_padded", NB,
       "return self.off[i] + k",
       "return i * self.cap + k",
