@@ -101,10 +101,7 @@ class CellGrid:
             self.count[c] = 0
             self.fill[c] = 0
         for i in range(n):
-            c, inside = self.cell_coord(x[i])
-            if not inside:
-                ti.atomic_max(self.outside[None], i)
-            f = self.flat(c)
+            f = self._flagged_cell(x, i)
             self.pcell[i] = f
             ti.atomic_add(self.count[f], 1)
         # blocked exclusive scan: block totals in parallel, block offsets serially, then fill in
@@ -147,6 +144,14 @@ class CellGrid:
                 self.sorted[s0 + b + 1] = key
 
     @ti.func
+    def _flagged_cell(self, x: ti.template(), i):
+        """Flat cell of particle i (x[i]); raises `outside` if it is not in the interior."""
+        c, inside = self.cell_coord(x[i])
+        if not inside:
+            ti.atomic_max(self.outside[None], i)
+        return self.flat(c)
+
+    @ti.func
     def recount(self, x: ti.template(), n: ti.i32):
         """The flags of the first n positions of x as they are now, without a build (the run-time
         guards between builds): `outside` for a particle outside the interior cells,
@@ -156,10 +161,7 @@ class CellGrid:
         for c in range(self.n_cells):
             self.fill[c] = 0
         for i in range(n):
-            c, inside = self.cell_coord(x[i])
-            if not inside:
-                ti.atomic_max(self.outside[None], i)
-            f = self.flat(c)
+            f = self._flagged_cell(x, i)
             if ti.atomic_add(self.fill[f], 1) == self.capacity:
                 ti.atomic_max(self.overflow_cell[None], f)
 
