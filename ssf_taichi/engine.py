@@ -27,7 +27,7 @@ Contract: `Simulation(model, dt=None, unsafe=False, kernel=None, integrator=None
     overlap above `overlap_limit` x contact distance (tracked every step by the contact terms
     unless `track_overlap=False`, else seen at the checks only), kinetic-energy
     runaway, a particle outside the grid box, grid-cell overflow (both for the positions as
-    they are), neighbour-list overflow (at the last build or repair); a check does only the
+    they are), neighbour-list overflow (at the last build); a check does only the
     list upkeep the next step would do, so it leaves the run's state as it was; each raises
     `SimulationError` naming step, time and particle. Contact statistics (viscous share) are
     computed in the guard pass only, never in the step.
@@ -700,13 +700,11 @@ class Simulation:
         cell = self.grid.overflow_cell[None]
         if cell >= 0:
             held = max(int(self.grid.count[cell]), int(self.grid.fill[cell]))
-            cells = self._cells_now()
-            inside = np.nonzero(cells == cell)[0]
-            who = int(inside[0]) if inside.size else int(self.grid.sorted[self.grid.start[cell]])
+            inside = np.nonzero(self._cells_now() == cell)[0]
             raise SimulationError(
                 f"grid cell {cell} holds {held} particles, above its capacity "
                 f"{self.grid.capacity} (grid_cell_capacity): particles are crushed together",
-                step, t, self.grain_id(who))
+                step, t, self.grain_id(inside[0]) if inside.size else None)
         nover = self.nl.overflow[None]
         if nover >= 0:
             raise SimulationError(

@@ -156,7 +156,8 @@ class CellGrid:
         """The flags of the first n positions of x as they are now, without a build (the run-time
         guards between builds): `outside` for a particle outside the interior cells,
         `overflow_cell` for a cell holding more than `capacity` (counted in the scratch `fill`,
-        which only a build uses; `count`, `start`, `sorted` and `pcell` stay the last build's).
+        which a build only fills for its scatter; `count`, `start`, `sorted` and `pcell` stay
+        the last build's).
         Flags are only ever raised (atomic max), as by a build."""
         for c in range(self.n_cells):
             self.fill[c] = 0

@@ -183,7 +183,10 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
     assert s["dt_s"] == pytest.approx(t_n / 100, rel=1e-9)
     assert s["wall_time_s"] > 0 and s["particle_steps_per_s"] > 0
     ec = s["engine_counters"]
-    assert ec["steps"] == s["steps"] and ec["neighbour_builds"] >= 1 and ec["reorders"] == 0   # 150 grains: no reordering
+    assert ec["steps"] == s["steps"] and ec["reorders"] == 0   # 150 grains: no reordering
+    # (a still bed needs no build after the first: the guards' checks no longer build)
+    for k in ("neighbour_builds", "neighbour_repairs"):
+        assert ec[f"{k}_per_1000_steps"] == pytest.approx(1000 * ec[k] / ec["steps"])
     assert "taichi" in s["versions"] and "ssf_taichi" in s["versions"]
     # Fr = omega^2 R / g at 0.5 rpm, R 0.075 m: (0.05236 1/s)^2 x 0.075 m / 9.81 = 2.096e-5 (hand value)
     assert s["results"]["froude"] == pytest.approx(2.096e-5, rel=1e-3)

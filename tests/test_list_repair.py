@@ -186,7 +186,7 @@ def test_repair_clears_its_flag_in_a_kernel_that_also_builds():
     rep, builds = nl.repairs[None], nl.builds[None]
     sim._rebuild_kernel(sim.t, sim.dt, 0)
     assert nl.repairs[None] == rep + 1 and nl.builds[None] == builds
-    assert nl.pending[None] == 0
+    assert nl.pending[None] == 0 and nl.n_esc[None] >= 1      # repaired, the set kept
     sim._rebuild_kernel(sim.t, sim.dt, 0)                      # nothing left to do
     assert nl.repairs[None] == rep + 1
     nl.pending[None] = 1
@@ -197,27 +197,31 @@ def test_repair_clears_its_flag_in_a_kernel_that_also_builds():
 
 def test_guards_see_the_positions_as_they_are_between_builds():
     """Between builds the guards recount the grid for the present positions (repaired grains
-    sit in their cells of the last build): a crowd in one cell and a grain outside the grid
-    box are reported although no list was rebuilt (positions written straight into the field
-    here, so that nothing flags a build)."""
+    sit in their cells of the last build): a crowd in a cell that was empty at the build and a
+    grain outside the grid box are reported, naming a grain of the crowd, although no list was
+    rebuilt; a cell at its capacity passes (positions written straight into the field here, so
+    that nothing flags a build)."""
     from ssf_taichi.engine import Simulation
     from ssf_taichi.errors import SimulationError
     b = ModelBuilder(2, WHEAT, gravity=0.0)
-    b.add_grains(np.array([[2.0, 2.0], [5.0, 2.0], [8.0, 2.0]]) * D)
+    b.add_grains(np.array([[2.0, 2.0], [5.0, 2.0], [8.0, 2.0], [2.0, 8.0]]) * D)
     model = b.finalize((0.0, 0.0), (12 * D, 12 * D), cell_size=3 * D, cell_capacity=2, check_overlap=False)
     sim = Simulation(model, kernel="serial", overlap_limit=1e9)
     sim.advance(5)
     builds = sim.nl.builds[None]
     x = sim.s.x.to_numpy()
     h, lo = sim.grid.cell_size, np.asarray(sim.grid.lo)
-    cell = lo + h * (np.floor((x[1] - lo) / h) + 0.5)
+    cell = lo + h * (np.floor((np.array([8.5, 8.5]) * D - lo) / h) + 0.5)   # empty at the build
     crowd = x.copy()
-    crowd[:, 0] = cell[0] + h * np.array([-0.3, 0.0, 0.3])
-    crowd[:, 1] = cell[1]
+    crowd[[1, 2], 0] = cell[0] + h * np.array([-0.3, 0.3])
+    crowd[[1, 2], 1] = cell[1]
     sim.s.x.from_numpy(crowd)
-    with pytest.raises(SimulationError, match="above its capacity") as ei:
+    sim.check()                                   # two grains: at the capacity, accepted
+    crowd[3] = cell
+    sim.s.x.from_numpy(crowd)
+    with pytest.raises(SimulationError, match="holds 3 particles, above its capacity") as ei:
         sim.check()
-    assert sim.nl.builds[None] == builds and ei.value.particle in (0, 1, 2)
+    assert sim.nl.builds[None] == builds and ei.value.particle == 1   # the crowd's first grain
     sim = Simulation(model, kernel="serial", overlap_limit=1e9)
     sim.advance(5)
     out = sim.s.x.to_numpy()
