@@ -10,7 +10,8 @@ excluded: beds are settled once and cached; guards included as in a real run):
   checkpoint a run's checkpoint (a bed that has mixed) in the Model's order and reordered by
              cell, alternating (--from-checkpoint PATH); or with the Verlet list repair on and
              off (--from-checkpoint PATH --repair-study), or with the guards' check doing list
-             upkeep only and rebuilding every list (--from-checkpoint PATH --guard-study),
+             upkeep only and rebuilding every list (--from-checkpoint PATH --guard-study), or
+             with the repaired set that forces a build at several sizes (--esc-study CAP ...),
   drum3d     the thesis' 3D drum (36k grains, straight baffles, rotation on, 2 rpm): steps/s and
              wall time per drum rotation (--drum3d),
   mixer      the thesis' helical mixer, case 1 (13248 wheat grains, 5 rpm, 10 mm blade): steps/s,
@@ -105,17 +106,19 @@ def bench_order(n: int, steps: int, settle_time: float, kernels) -> list:
 
 
 def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False,
-                     guard_study: bool = False) -> list:
+                     guard_study: bool = False, esc_caps=()) -> list:
     """A run's checkpoint (a bed that has mixed, e.g. a validation run's): steps/s with the grains
     put back in the Model's order and not reordered, and reordered by cell (the default); with
     `repair_study`, reordered by cell with the Verlet list repair on (the default) and off
     (every grain past skin / 2 rebuilds every list); with `guard_study`, reordered by cell with
     the guards' check doing only the list upkeep the next step would do (the default) and with
-    the check that rebuilt every list (as before: `refresh`); alternating, three repeats."""
+    the check that rebuilt every list (as before: `refresh`); with `esc_caps`, reordered by cell
+    with the set of repaired grains that forces a full build (`neighbours.ESC_CAP`) at each of
+    those sizes; alternating, three repeats."""
     import ast
 
     import numpy as np
-    from ssf_taichi import checkpoint
+    from ssf_taichi import checkpoint, neighbours
     from ssf_taichi.reorder import permute
     ck = checkpoint.load(path)
     args = ck["meta"]["args"]
@@ -124,21 +127,35 @@ def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False,
     setup = scene.build(resolve_params(scene, args["params"]), Context(seed=args.get("seed", 0), log=lambda s: None))
     rot = ck["meta"]["time_s"] * abs(setup.omega) / (2 * math.pi) if setup.omega else None
     rows = []
-    # (reorder, list repair, guards' check rebuilding every list)
+    # (reorder, list repair, guards' check rebuilding every list, repaired-set size)
+    cap0 = neighbours.ESC_CAP
     if repair_study:
-        variants = ((True, True, False), (True, False, False))
+        variants = ((True, True, False, cap0), (True, False, False, cap0))
     elif guard_study:
-        variants = ((True, True, False), (True, True, True))
+        variants = ((True, True, False, cap0), (True, True, True, cap0))
+    elif esc_caps:
+        variants = tuple((True, True, False, int(c)) for c in esc_caps)
     else:
-        variants = ((False, True, False), (True, True, False))
+        variants = ((False, True, False, cap0), (True, True, False, cap0))
+    studied = repair_study or guard_study or bool(esc_caps)
     for k in kernels:
-        for rep in range(3 if (repair_study or guard_study) else 2):
-            for reorder, repair, old_guards in variants:
-                sim = Simulation(setup.model, kernel=k, list_repair=repair)
+        for rep in range(3 if studied else 2):
+            for reorder, repair, old_guards, cap in variants:
+                neighbours.ESC_CAP = cap     # read when the Simulation builds its lists
+                try:
+                    sim = Simulation(setup.model, kernel=k, list_repair=repair)
+                finally:
+                    neighbours.ESC_CAP = cap0
                 if old_guards:
                     sim._maintain_lists = sim.refresh   # the check as it was: a full build
                 sim.warmup()
-                checkpoint.restore(sim, ck["fields"], ck["host"])
+                fields = ck["fields"]
+                if esc_caps:   # every size starts from an empty repaired set and a build
+                    repair_state = ("nl.esc", "nl.n_esc", "nl.escaped", "nl.mv", "nl.n_mv", "nl.pending")
+                    fields = {name: v for name, v in fields.items() if name not in repair_state}
+                checkpoint.restore(sim, fields, ck["host"])
+                if esc_caps:
+                    sim.nl.invalidate()
                 if reorder:
                     sim.reorder()
                     sim.reorder_every = 10 ** 9     # not again within the timing
@@ -150,7 +167,8 @@ def bench_checkpoint(path: str, steps: int, kernels, repair_study: bool = False,
                     sim.reorder_every = 0
                 label = ("reordered by cell" if reorder else "Model order") + (
                     (", list repair " + ("on" if repair else "off")) if repair_study else "") + (
-                    (", guards " + ("rebuild" if old_guards else "upkeep only")) if guard_study else "")
+                    (", guards " + ("rebuild" if old_guards else "upkeep only")) if guard_study else "") + (
+                    f", repaired set {cap}" if esc_caps else "")
                 c0 = (sim.step_count, int(sim.nl.builds[None]), int(sim.nl.repairs[None]))
                 sec = time_steps(sim, steps, repeats=1)
                 row = _row(f"{args['scene']} checkpoint ({rot:.2f} rot) {label}" if rot is not None
@@ -345,6 +363,9 @@ def main(argv=None):
     ap.add_argument("--guard-study", action="store_true",
                     help="with --from-checkpoint: the guards' check doing list upkeep only and "
                          "rebuilding every list (as before), alternating")
+    ap.add_argument("--esc-study", type=int, nargs="*", default=[], metavar="CAP",
+                    help="with --from-checkpoint: the repaired grains' set that forces a full "
+                         "build (neighbours.ESC_CAP) at these sizes, alternating")
     ap.add_argument("--json", help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
     runtime.init(a.arch, a.precision, cpu_threads=a.threads)
@@ -357,7 +378,8 @@ def main(argv=None):
     for n in a.order_study:
         rows += bench_order(n, a.steps, a.settle_time, a.kernels)
     if a.from_checkpoint:
-        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels, a.repair_study, a.guard_study)
+        rows += bench_checkpoint(a.from_checkpoint, a.steps, a.kernels, a.repair_study, a.guard_study,
+                                 a.esc_study)
     if a.drum3d:
         for k in a.kernels:
             rows.append(bench_drum3d(300, k))

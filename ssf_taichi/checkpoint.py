@@ -15,7 +15,7 @@ Contract:
       other kernel, or of the partitioned kernel with another partition count (another thread
       count picks either), restores without what only that kernel builds (the parts each
       object names in `KERNEL_SPECIFIC`) and rebuilds the neighbour list: the run then follows
-      to round-off.
+      to round-off; so does one from an older version that lacks some neighbour-list field.
   `save(path, sim, run_state, meta)` writes fields, host state, the driver's `run_state` (metrics
       rows, frames written, analysis state) and JSON `meta` (scene, arguments, versions) to one
       .npz via a temp file, fsync and os.replace: the file on disk is always a complete
@@ -165,6 +165,11 @@ def restore(sim, fields: dict, host: dict) -> None:
     walked = _walk(sim)
     items = {path: (kind, owner, name, val) for kind, path, owner, name, val in walked}
     fields, host, rebuild = _kernel_parts(sim, fields, host, walked)
+    # a checkpoint without some of the neighbour list's fields (written by an older version):
+    # its list state is incomplete (e.g. a repair pending with no buckets), so it is rebuilt
+    if any(kind == "field" and path.startswith("nl.") and path not in fields
+           for kind, path, *_rest in walked):
+        rebuild = True
     for path, arr in fields.items():
         if path not in items or items[path][0] != "field":
             raise SSFInputError(f"checkpoint field {path} does not exist in this run's simulation; "

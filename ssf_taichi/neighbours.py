@@ -21,11 +21,13 @@ Contract: `VerletList(state, grid, skin, cap_pairs, cap_geometry, reverse)` owns
                                         than skin / 2 since the last build (with repair on, a
                                         geometry particle; set by `flag_moved`), a repair gave
                                         up, or after `invalidate`,
-  pending, escaped (N), esc (ESC_CAP), n_esc, repairs
+  pending, mv (B * ESC_CAP), n_mv (B), escaped (N), esc (ESC_CAP), n_esc, repairs
                                         (repair on) a grain moved more than skin / 2: its list is
-                                        to be repaired; the grains repaired since the build, as
-                                        flags and as a list; repair passes done (those that fell
-                                        back to a build included),
+                                        to be repaired, and the grains that did, in B = max(P, 1)
+                                        buckets (one per partition, filled by its own task in
+                                        index order); the grains repaired since the build, as
+                                        flags and as a list; repair passes run (one that gave
+                                        up for a build included),
   overflow[None]                        a grain whose list exceeded its capacity, else -1.
 `VerletList(..., partitions=P)` adds the partitions for the partitioned kernel.
 `build(sort_cells)` is a `@ti.func` made of top-level loops whose ranges are empty unless the
@@ -37,16 +39,17 @@ than skin / 2 (so no pair approaches by more than skin) without a rebuild.
 Repair (`repair=True`, forward lists with a skin > 0; the serial and partitioned kernels): a
 GRAIN past skin / 2 does not rebuild every list. It sets `pending[None]`, and `repair()` (run
 where the full build runs, before it) redoes the lists of the grains that are past skin / 2, in
-index order (reproducible): grain p's own list from the build-time grid (a 5^dim stencil around
-its present cell) plus the grains already repaired since the build (`esc`, whose grid cells
+index order (reproducible; the grains flagged since the last repair, from the buckets, so that
+a repair costs what its grains cost, not a scan of all N): grain p's own list from the
+build-time grid (a 5^dim stencil around its present cell) plus the grains already repaired since the build (`esc`, whose grid cells
 are stale), with the longer reach r_p + r_j + REPAIR_REACH * skin, and p appended to the lists
 of the partners j < p that lack it; p's reference position becomes its present one. Bound: a
 repaired grain then moves at most skin / 2 and a partner at most skin from where they were at
 the repair (skin / 2 since the build, skin / 2 more), so a pair outside the reach cannot touch
-before the next build or repair. A moved geometry particle, more than ESC_CAP repaired grains,
-a full list or a grain that left the grid (the build flags it) still rebuild everything
-(`rebuild`), and a full build empties `esc`. `builds` and
-`repairs` count both.
+before the next build or repair. A moved geometry particle, more than ESC_CAP repaired grains
+(or flagged in one bucket), a full list or a grain that left the grid (the build flags it)
+still rebuild everything (`rebuild`), and a full build empties `esc` and the buckets. `builds`
+counts builds, `repairs` repair passes run (one that gave up for a build included).
 """
 
 import taichi as ti
@@ -71,9 +74,11 @@ REPAIR_REACH = 1.5
 
 @ti.data_oriented
 class VerletList:
-    #: what only the parallel kernel builds (reverse=True): a checkpoint of the other kernel
-    #: skips these and the list is rebuilt (checkpoint.restore)
-    KERNEL_SPECIFIC = ("reverse", "off", "rev", "n_rev", "parts", "bounds", "home", "n_touch")
+    #: what only one kernel builds (reverse=True: the parallel kernel; the partitions) or what is
+    #: shaped by the partition count (the repair buckets): a checkpoint of another kernel or
+    #: partition count skips these and the list is rebuilt (checkpoint.restore)
+    KERNEL_SPECIFIC = ("reverse", "off", "rev", "n_rev", "parts", "bounds", "home", "n_touch",
+                       "mv", "n_mv")
 
     def __init__(self, state, grid, skin: float, cap_pairs: int, cap_geometry: int,
                  reverse: bool, partitions: int = 0, repair: bool = True):
@@ -86,6 +91,7 @@ class VerletList:
         self.reverse = bool(reverse)
         self.repair_asked = bool(repair)
         self.esc_cap = int(ESC_CAP)
+        self.buckets = max(self.parts, 1)
         n = max(state.n, 1)
         self.nbr = ti.field(ti.i32, n * self.cap)
         self.n_nbr = ti.field(ti.i32, n)
@@ -105,6 +111,8 @@ class VerletList:
         self.builds = ti.field(ti.i64, ())
         # repair (allocated with every kernel, so that checkpoints restore across kernels)
         self.pending = ti.field(ti.i32, ())
+        self.mv = ti.field(ti.i32, self.buckets * self.esc_cap)
+        self.n_mv = ti.field(ti.i32, self.buckets)
         self.escaped = ti.field(ti.i32, n)
         self.esc = ti.field(ti.i32, self.esc_cap)
         self.n_esc = ti.field(ti.i32, ())
@@ -123,7 +131,7 @@ class VerletList:
     def nbytes(self) -> int:
         n = max(self.s.n, 1)
         b = 4 * n * (self.cap + self.gcap + 2 + (self.rcap + 2 if self.reverse else 0)
-                     + (2 if self.parts else 0) + 1) + 4 * self.esc_cap
+                     + (2 if self.parts else 0) + 1) + 4 * (self.buckets + 1) * self.esc_cap
         return b + self.s.dim * (8 if self.s.real == ti.f64 else 4) * max(self.s.nt, 1)
 
     def invalidate(self):
@@ -139,11 +147,21 @@ class VerletList:
     @ti.func
     def flag_moved(self, i, xi):
         """Particle i (grains i < N, geometry particles after them) now at xi: a rebuild, or a
-        repair of its list if it is a grain and repair is on, when it is past skin / 2."""
+        repair of its list if it is a grain and repair is on, when it is past skin / 2 (the
+        grain goes to its partition's bucket: only its own task moves it, in index order)."""
         if self.moved(i, xi):
             if ti.static(self.repair_on):
                 if i < self.s.n:
                     self.pending[None] = 1
+                    b = 0
+                    if ti.static(self.parts):
+                        b = self.home[i]
+                    c = self.n_mv[b]
+                    if c < self.esc_cap:
+                        self.mv[b * self.esc_cap + c] = i
+                    else:
+                        self.rebuild[None] = 1   # more than the repair set holds: a build
+                    self.n_mv[b] = c + 1
                 else:
                     self.rebuild[None] = 1
             else:
@@ -274,17 +292,20 @@ class VerletList:
     @ti.func
     def repair(self):
         """If a grain flagged a repair and no full build is due: the lists of every grain past
-        skin / 2, in index order, in one serial loop (a `@ti.func` of top-level loops whose
-        range is empty otherwise, like `build`; call it before `build`, which runs if the
-        repair gave up)."""
+        skin / 2, in index order (the buckets in partition order), in one serial loop (a
+        `@ti.func` of top-level loops whose range is empty otherwise, like `build`; call it
+        before `build`, which runs if the repair gave up)."""
         s = self.s
         if ti.static(self.repair_on):   # not compiled otherwise
             go = self.pending[None] * (1 - self.rebuild[None])
             for _ in range(go):   # at most one iteration: runs serially
-                for p in range(s.n):
-                    if self.rebuild[None] == 0:
-                        if self.moved(p, s.x[p]):
-                            self._repair_grain(p)
+                for b in range(self.buckets):
+                    for k in range(ti.min(self.n_mv[b], self.esc_cap)):
+                        p = self.mv[b * self.esc_cap + k]
+                        if self.rebuild[None] == 0:
+                            if self.moved(p, s.x[p]):   # listed twice: done the first time
+                                self._repair_grain(p)
+                    self.n_mv[b] = 0
                 self.pending[None] = 0
                 self.repairs[None] += 1
 
@@ -347,6 +368,8 @@ class VerletList:
             # stores the same scalar, even if that loop runs no iteration
             # (tests/test_list_repair.py::test_repair_clears_its_flag_in_a_kernel_that_also_builds)
             self.n_esc[None] = 0
+            for b in ti.static(range(self.buckets)):
+                self.n_mv[b] = 0
             self.pending[None] = 0
             self.rebuild[None] = 0
             self.builds[None] += 1

@@ -363,6 +363,26 @@ def test_checkpoint_of_one_kernel_resumes_on_the_other(saved, resumed, flags):
     assert np.abs(a["x"] - b["x"]).max() < 1e-11
 
 
+def test_checkpoint_without_the_repair_buckets_rebuilds_the_list():
+    """A checkpoint of an older version, written before the list repair kept its grains in
+    buckets, may hold a repair pending with no buckets to take it from: restored, the list is
+    rebuilt (a repair would find none of the grains). A complete checkpoint is restored as
+    it is, with no build (the bit-for-bit resume)."""
+    from ssf_taichi.engine import Simulation
+    model, fields, host, a = _saved_run("serial")
+    whole = Simulation(model, kernel="serial")
+    whole.import_state(fields, host)
+    assert whole.nl.rebuild[None] == 0
+    old = {k: v for k, v in fields.items() if k not in ("nl.mv", "nl.n_mv")}
+    assert len(old) == len(fields) - 2
+    other = Simulation(model, kernel="serial")
+    other.import_state(old, host)
+    assert other.nl.rebuild[None] == 1
+    other.advance(150)
+    b = other.state()
+    assert np.abs(a["x"] - b["x"]).max() < 1e-11
+
+
 def test_partitions_cover_the_grains_in_balanced_ranges(bed):
     """The partitioned kernel's partitions are contiguous ranges that cover every grain once
     (bounds from 0 to N, home[i] the range holding i) and split the force work evenly: each

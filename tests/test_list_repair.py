@@ -52,6 +52,22 @@ def _gas(n_side=6, speed=0.5, fast=(), seed=5, rod=False, turning=False):
     return b.finalize((-D,) * 3, (side + D,) * 3)
 
 
+def _listed(sim):
+    """The grains in the repair buckets, in the order a repair takes them."""
+    nl = sim.nl
+    mv, n_mv, cap = nl.mv.to_numpy(), nl.n_mv.to_numpy(), nl.esc_cap
+    return [int(p) for b in range(nl.buckets) for p in mv[b * cap:b * cap + min(n_mv[b], cap)]]
+
+
+def _unlisted_movers(sim):
+    """Grains past skin / 2 from their reference position that no repair bucket holds (a
+    repair would miss them)."""
+    n, nl = sim.n, sim.nl
+    d = np.linalg.norm(sim.s.x.to_numpy()[:n] - nl.x_ref.to_numpy()[:n], axis=1)
+    movers = set(np.nonzero(d > 0.5 * nl.skin)[0].tolist())
+    return movers - set(_listed(sim)), len(movers)
+
+
 def _pairs(sim):
     """Touching pairs (grain i < grain or geometry particle j, slots) that are not in i's
     lists, and how many grain pairs and grain-geometry pairs touch."""
@@ -76,13 +92,24 @@ def test_no_contact_missed_between_builds(kernel):
         from ssf_taichi import runtime          # between the tasks' barriers
         from ssf_taichi.engine import MAX_PARTS
         assert sim.parts == min(runtime.current()["threads"], MAX_PARTS) >= min(2, os.cpu_count() or 1)
-    touching = rod = 0
+    touching = rod = waiting = 0
     for _ in range(300):
         sim.advance(1, check=False)
         missing, pairs, on_rod = _pairs(sim)
         assert missing == []
         touching += pairs
         rod += on_rod
+        # the repair takes the grains flagged since the last one from the buckets, not a scan
+        unlisted, movers = _unlisted_movers(sim)
+        assert unlisted == set()
+        # ... in index order (the order the full scan took them in): buckets in partition order
+        listed = _listed(sim)
+        assert listed == sorted(set(listed))
+        waiting += movers        # serial: repaired at the next step's start; partitioned: now
+    if kernel == "serial":
+        assert waiting > 30
+    else:
+        assert waiting == 0 and sim.nl.buckets == sim.parts
     assert touching > 300 and rod > 30          # grains did collide, with each other and the rod
     assert sim.nl.repairs[None] > 50            # grains were repaired, most steps ...
     assert sim.nl.builds[None] <= 2             # ... and no list rebuilt after the first
@@ -119,6 +146,8 @@ def test_full_set_falls_back_to_a_build(monkeypatch):
         sim.advance(1, check=False)
         assert _pairs(sim)[0] == []
         assert sim.nl.n_esc[None] <= 4
+        # a bucket is as small as the set: more movers than it holds ask for a build
+        assert sim.nl.rebuild[None] == 1 or _unlisted_movers(sim)[0] == set()
     assert sim.nl.builds[None] > 3              # the set filled up and every list was rebuilt
     assert sim.nl.repairs[None] > 3
 
@@ -183,16 +212,20 @@ def test_repair_clears_its_flag_in_a_kernel_that_also_builds():
         if nl.pending[None] == 1 and nl.rebuild[None] == 0:
             break
     assert nl.pending[None] == 1 and nl.rebuild[None] == 0     # a grain asks for a repair
+    assert nl.n_mv[0] >= 1                                     # ... from its bucket
     rep, builds = nl.repairs[None], nl.builds[None]
     sim._rebuild_kernel(sim.t, sim.dt, 0)
     assert nl.repairs[None] == rep + 1 and nl.builds[None] == builds
     assert nl.pending[None] == 0 and nl.n_esc[None] >= 1      # repaired, the set kept
+    assert nl.n_mv[0] == 0                                     # the bucket emptied
     sim._rebuild_kernel(sim.t, sim.dt, 0)                      # nothing left to do
     assert nl.repairs[None] == rep + 1
     nl.pending[None] = 1
+    nl.n_mv[0] = 1
     nl.invalidate()                                            # a build instead clears it too
     sim._rebuild_kernel(sim.t, sim.dt, 0)
     assert nl.builds[None] == builds + 1 and nl.pending[None] == 0 and nl.n_esc[None] == 0
+    assert nl.n_mv[0] == 0
 
 
 def test_guards_see_the_positions_as_they_are_between_builds():

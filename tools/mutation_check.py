@@ -572,6 +572,16 @@ MUTANTS: tuple[Mutant, ...] = (
       "the build's reset of the repair flag back in a loop: Taichi then drops the repair's own "
       "reset in a kernel that repairs and builds, and each check or host rebuild leaves a "
       "repair pending"),
+    M("neighbours.mover_not_bucketed", NB,
+      "self.mv[b * self.esc_cap + c] = i",
+      "self.mv[b * self.esc_cap + c] = b",
+      "a grain past skin / 2 asks for a repair but its bucket records another grain: the repair "
+      "skips it and its new pairs go missing"),
+    M("neighbours.buckets_not_emptied", NB,
+      "                    self.n_mv[b] = 0\n                self.pending[None] = 0",
+      "                self.pending[None] = 0",
+      "a repair leaves its buckets full: they fill up with grains already repaired and every "
+      "list is rebuilt far more often"),
     M("engine.check_rebuilds_lists", E,
       "        self._maintain_lists()\n        step, t = self.step_count, self.t",
       "        self.refresh()\n        step, t = self.step_count, self.t",
