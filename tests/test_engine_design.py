@@ -373,6 +373,8 @@ def test_checkpoint_without_the_repair_buckets_rebuilds_the_list():
     whole = Simulation(model, kernel="serial")
     whole.import_state(fields, host)
     assert whole.nl.rebuild[None] == 0
+    whole.advance(150)
+    np.testing.assert_array_equal(whole.state()["x"], a["x"])
     old = {k: v for k, v in fields.items() if k not in ("nl.mv", "nl.n_mv")}
     assert len(old) == len(fields) - 2
     other = Simulation(model, kernel="serial")
