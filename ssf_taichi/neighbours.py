@@ -41,8 +41,8 @@ GRAIN past skin / 2 does not rebuild every list. It sets `pending[None]`, and `r
 where the full build runs, before it) redoes the lists of the grains that are past skin / 2, in
 index order (reproducible; the grains flagged since the last repair, from the buckets, so that
 a repair costs what its grains cost, not a scan of all N): grain p's own list from the
-build-time grid (a 5^dim stencil around its present cell) plus the grains already repaired since the build (`esc`, whose grid cells
-are stale), with the longer reach r_p + r_j + REPAIR_REACH * skin, and p appended to the lists
+build-time grid (a 5^dim stencil around its present cell) plus the grains already repaired
+since the build (`esc`, whose grid cells are stale), with the longer reach r_p + r_j + REPAIR_REACH * skin, and p appended to the lists
 of the partners j < p that lack it; p's reference position becomes its present one. Bound: a
 repaired grain then moves at most skin / 2 and a partner at most skin from where they were at
 the repair (skin / 2 since the build, skin / 2 more), so a pair outside the reach cannot touch
