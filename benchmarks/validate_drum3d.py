@@ -17,6 +17,25 @@ cases share one dask cluster (--workers runs side by side, one Taichi thread eac
     python benchmarks/validate_drum3d.py --rotations 5 --workers 2
     python benchmarks/validate_drum3d.py --cases none --rotations 5 --workers 1 --threads 2
     python benchmarks/validate_drum3d.py --report
+
+Studies of the no-baffle D (half the thesis' simulated value): `--variant NAME` runs the cases
+with one change each, in their own folders (OUT/CASE+NAME), next to the reference runs in the
+report: `frictionless_end_plates` (end plates with mu = 0 instead of mu_pw 1.5; the thesis
+saw the grains at the end plates turn slower than the bulk) and `random_fill` (the grains
+fall from random places instead of a cubic lattice, whose order the settled bed keeps) and
+`spin_on` (grain rotation on, as in the thesis' straight-baffle run: the bed without baffles
+creeps below its surface, `--kinematics`). D is steady from the first rotation on in the
+reference, so one rotation per variant shows an effect:
+
+    python benchmarks/validate_drum3d.py --cases none --variant frictionless_end_plates --rotations 1 --workers 1 --threads 2
+
+With `frictionless_end_plates` the bed also settles against frictionless plates. `--packing
+FILE ...` prints the order of stored beds (a run's checkpoint.npz or a settled bed from the
+cache, ~/.cache/ssf_taichi/beds): coordination, share of bonds along or across the drum axis
+(isotropic: 0.20) and share of lattice grains, over all grains and in the core within 5 cm of
+the axis (analysis.packing_order). `--kinematics CHECKPOINT ...` prints how far the bed of a
+run's checkpoint turns with the drum, band by band from the mantle inwards, in the middle half
+of the drum and within 3 d of the end plates (analysis.rate_profile; q = 1: solid-body rotation).
 """
 from __future__ import annotations
 
@@ -32,6 +51,16 @@ CASES = {
     "curved": ({"baffles": "curved", "colouring": "halves"}, (None, None), (3, "3-4")),
     "curved_radial": ({"baffles": "curved", "colouring": "layers"}, (None, None), (None, None)),
 }
+#: variant -> scene parameters it changes (a study of the no-baffle D, module docstring)
+VARIANTS = {
+    "frictionless_end_plates": {"end_plate_friction": "0"},
+    "random_fill": {"fill_pattern": "random"},
+    "spin_on": {"rotation": "on"},
+}
+
+
+def _folder(name: str, variant: str | None) -> str:
+    return name if not variant else f"{name}+{variant}"
 
 
 def run(a, out: Path):
@@ -41,10 +70,12 @@ def run(a, out: Path):
     jobs = []
     for rank, name in enumerate(a.cases):
         fixed, _d, _n = CASES[name]
+        label = _folder(name, a.variant)
         jobs.append(dict(scene="drum3d", grid={"baffles": [fixed["baffles"]]},
-                         fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"]},
-                         seeds=1, rotations=a.rotations, out_dir=out / name, frames=a.frames,
-                         progress=False, log=lambda s, name=name: print(f"[{name}] {s}", flush=True),
+                         fixed={"rpm": str(a.rpm), "colouring": fixed["colouring"],
+                                **VARIANTS.get(a.variant, {})},
+                         seeds=1, rotations=a.rotations, out_dir=out / label, frames=a.frames,
+                         progress=False, log=lambda s, label=label: print(f"[{label}] {s}", flush=True),
                          # samples every 0.05 rotation, so that every whole rotation has its
                          # profile (the thesis fits the profiles after 5 and after 7 rotations)
                          options=lambda p: dict(checkpoint_every_s=300.0, metrics_every_s=60.0 / a.rpm / 20,
@@ -87,17 +118,61 @@ def interim_dispersion(run: Path):
     return float(D), float(use[-1][0]), n_mix, dispersion_by_rotation(prof, L, width)
 
 
+def packing(files, d: float = 4.9e-3, core_m: float = 0.05):
+    """Print analysis.packing_order of each stored bed (checkpoint or settled-bed npz)."""
+    import numpy as np
+    from ssf_taichi.analysis import packing_order
+    print(f"{'bed':<40} {'grains':>7} {'coordination':>12} {'aligned':>8} {'lattice':>8} {'core lattice':>12}")
+    for f in map(Path, files):
+        with np.load(f) as z:
+            x = np.asarray(z["x"]) if "x" in z.files else None   # a settled bed from the cache
+        if x is None:                            # a checkpoint: grains only (tag >= 0)
+            x = _grains(f)[0]
+        core = np.hypot(x[:, 0], x[:, 2]) < core_m
+        o, oc = packing_order(x, d), packing_order(x, d, select=core)
+        print(f"{str(f)[-40:]:<40} {len(x):>7} {o['coordination']:>12.2f} {o['aligned_share']:>8.2f} "
+              f"{o['lattice_grains']:>8.3f} {oc['lattice_grains']:>12.3f}")
+
+
+def _grains(f: Path):
+    """(x, v) of the grains (tag >= 0) in a run's checkpoint (m, m/s)."""
+    import numpy as np
+    from ssf_taichi import checkpoint
+    st = checkpoint.load(f)["fields"]
+    g = np.asarray(st["s.tag"]) >= 0
+    return np.asarray(st["s.x"])[g], np.asarray(st["s.v"])[g]
+
+
+def kinematics(files, rpm: float, d: float = 4.9e-3, radius: float = 0.15, length: float = 0.2):
+    """Print analysis.rate_profile of the bed in each checkpoint: the middle half of the drum and
+    the grains within 3 d of the end plates."""
+    import numpy as np
+    from ssf_taichi.analysis import rate_profile
+    omega = rpm * 2 * np.pi / 60
+    for f in map(Path, files):
+        x, v = _grains(f)
+        for name, sel in (("middle half", np.abs(x[:, 1]) < length / 4),
+                          ("within 3 d of the end plates", np.abs(x[:, 1]) > length / 2 - 3 * d)):
+            print(f"{str(f)[-60:]}: {name}, rate q of the grains in units of the drum's, by distance from the mantle")
+            for b in rate_profile(x, v, omega, radius, d, select=sel):
+                print(f"  {b['lo_d']:>3}-{b['hi_d']:<3} d  n {b['n']:>6}  median q {b['median_q']:>6.2f}  "
+                      f"flowing (q < -0.5) {b['flowing']:.2f}  solid body (0.8 < q < 1.2) {b['solid']:.2f}")
+
+
 def report(a, out: Path):
-    print(f"{'case':<14} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
+    print(f"{'case':<30} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
           f"{'thesis':>9} {'radial S':>9} {'run h':>6}")
     rows = []
-    for name in a.cases:
+    labels = [(name, v) for name in a.cases for v in [None, *VARIANTS] if (out / _folder(name, v)).is_dir()
+              or v is None]
+    for name, variant in labels:
         fixed, d_th, n_th = CASES[name]
-        runs = sorted((out / name / "runs").glob("baffles=*_seed*"))
+        label = _folder(name, variant)
+        runs = sorted((out / label / "runs").glob("baffles=*_seed*"))
         from ssf_taichi.sweep import set_aside
         runs = [r for r in runs if not set_aside(r.name)]
         if not runs:
-            print(f"{name:<14} (not run)")
+            print(f"{label:<30} (not run)")
             continue
         s = json.loads((runs[0] / "summary.json").read_text())
         rs = s.get("results", {})
@@ -111,7 +186,8 @@ def report(a, out: Path):
         if s.get("status") != "completed" and D is None and fixed["colouring"] == "halves":
             D, interim, n, by_rot = interim_dispersion(runs[0])   # so far, from the checkpoint's profiles
         th_d = f"{d_th[0]:.1e}/{d_th[1]:.1e}" if d_th[0] else "-"
-        row = dict(case=name, status=s.get("status"), rotations=rot, D=D, D_interim_rotations=interim, N=n,
+        row = dict(case=name, variant=variant, status=s.get("status"), rotations=rot, D=D,
+                   D_interim_rotations=interim, N=n,
                    D_by_rotation=by_rot,
                    radial_entropy=rs.get("final_entropy"),
                    mixing_rotations=rs.get("mixing_time_rotations"),
@@ -119,11 +195,11 @@ def report(a, out: Path):
         rows.append(row)
         def f(v, spec):
             return "-" if v is None else format(v, spec)
-        print(f"{name:<14} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
+        print(f"{label:<30} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
               f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')}"
               + (f"; D so far, from the profiles of {interim:.2f} rotations)" if interim else ")"))
         if by_rot:   # the thesis' read-out: one profile, one fit (after 5: 3.9e-5 sim / 7.1e-5 exp, no baffles)
-            print(f"{'':<14} D from each whole rotation's profile alone: "
+            print(f"{'':<30} D from each whole rotation's profile alone: "
                   + ", ".join(f"{k}: {v:.2e}" for k, v in by_rot.items()))
     (out / "table.json").parent.mkdir(parents=True, exist_ok=True)
     (out / "table.json").write_text(json.dumps(rows, indent=2, default=float))
@@ -146,9 +222,20 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1,
                     help="CPU threads per run (default 1: --workers runs share the cores); "
                          "--workers 1 --threads 2 runs one case on both cores with the partitioned kernel")
+    ap.add_argument("--variant", choices=list(VARIANTS), default=None,
+                    help="run the cases with one change (a study of the no-baffle D; module docstring)")
     ap.add_argument("--out", default="outputs/validate_drum3d")
     ap.add_argument("--report", action="store_true")
+    ap.add_argument("--packing", nargs="+", metavar="FILE", help="print the packing order of stored beds")
+    ap.add_argument("--kinematics", nargs="+", metavar="CHECKPOINT",
+                    help="print how far the bed in each checkpoint turns with the drum (at --rpm)")
     a = ap.parse_args(argv)
+    if a.packing or a.kinematics:
+        if a.packing:
+            packing(a.packing)
+        if a.kinematics:
+            kinematics(a.kinematics, a.rpm)
+        return
     if a.threads < 1:
         ap.error(f"--threads must be >= 1; got {a.threads}")
     out = Path(a.out)

@@ -1,9 +1,11 @@
 """drum3d: 3D rotating drum, thesis chapter 3 (Table 3.I, Figs. 3.4-3.9).
 
 Drum axis along y (the drum frame), diameter D, length L, closed by two end plates that turn
-with the mantle (normal force along y plus friction, Eq. 3.3). Filled at rest from a cubic
-lattice and settled, coloured in two horizontal layers (radial mixing) or two axial halves
-(axial mixing: y > 0 is colour 1), then turned.
+with the mantle (normal force along y plus friction, Eq. 3.3; `end_plate_friction` sets their
+Coulomb coefficient for a study of their effect, default the wall's mu_pw). Filled at rest: the
+grains fall from a cubic lattice (default) or from random places (`fill_pattern`) and settle,
+coloured in two horizontal layers (radial mixing) or two axial halves (axial mixing: y > 0 is
+colour 1), then turned.
 Baffles (height 2/3 R by default, geometry particles turning with the drum):
   straight: four plates normal to the mantle along the full length;
   curved (a Decision, docs/model.md section 2.3): four helical strips on the mantle, each
@@ -45,6 +47,10 @@ PARAMS = [
     Param("view", "top", "-", "frame view", choices=("top", "end", "section")),
     Param("init_file", "", "-", "CSV/NPZ particle file (x, y=axial, z, radius[, v..][, tag]) instead of fill-and-settle"),
     Param("settle_time", 0.6, "s", "maximum settling time", lo=0.0, hi=20.0),
+    Param("end_plate_friction", -1.0, "-", "Coulomb coefficient of the two end plates; < 0: the "
+          "wall value mu_pw", lo=-1.0, hi=10.0),
+    Param("fill_pattern", "lattice", "-", "where the grains fall from when the drum is filled: a "
+          "cubic lattice or random places", choices=("lattice", "random")),
 ]
 DEFAULT_RUN = {"rotations": 0.25}
 #: small, fast variant used by the scene smoke test (tests/test_scenes.py)
@@ -65,10 +71,12 @@ def build(p, ctx):
     omega = p["rpm"] * 2 * math.pi / 60
     bh = p["baffle_height"] or 2 * R / 3
     inc = p["incline_deg"] if p["incline_deg"] >= 0 else (20.0 if p["baffles"] == "curved" else 0.0)
+    mu_end = p["end_plate_friction"] if p["end_plate_friction"] >= 0 else None   # None: mu_pw
     b, (lo, hi) = drum_model(3, mat, D, n, omega, baffle=p["baffles"], baffle_height=bh, L=L,
                              incline_deg=inc, colouring=p["colouring"], seed=ctx.seed,
                              settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
-                             init_file=p["init_file"] or None)
+                             init_file=p["init_file"] or None,
+                             end_plate_mu=mu_end, fill_pattern=p["fill_pattern"])
     b.info["title"] = f"drum3d {p['baffles']} baffles"
     model = b.finalize(lo, hi)
     n = model.n_grains
@@ -99,4 +107,5 @@ def build(p, ctx):
                  parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
                                 "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
                                 "incline_rad": math.radians(inc), "n_particles": n,
-                                "rotation": rot})
+                                "rotation": rot, "end_plate_mu": mat.mu_pw if mu_end is None else mu_end,
+                                "fill_pattern": p["fill_pattern"]})

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import baffles, fill
 from .constants import GRAVITY, PACKING_2D, PACKING_3D, thesis_n_drum2d
+from .errors import SSFInputError
 from .model import ModelBuilder
 from .settle import layer_tags, settle
 from .walls import DrumMantle, Plane, Rotation
@@ -42,7 +43,7 @@ def particle_count_2d(D: float, eps: float, d: float) -> int:
     return thesis_n_drum2d(D, eps) or fill_count_2d(D, eps, d)
 
 
-def _builder(dim, material, omega, R, geom, incline_rad=0.0, L=None):
+def _builder(dim, material, omega, R, geom, incline_rad=0.0, L=None, end_plate_mu=None):
     b = ModelBuilder(dim, material)
     if dim == 3 and incline_rad:
         b.gravity = (0.0, -GRAVITY * math.sin(incline_rad), -GRAVITY * math.cos(incline_rad))
@@ -50,8 +51,10 @@ def _builder(dim, material, omega, R, geom, incline_rad=0.0, L=None):
     rot = Rotation(center=center, omega=omega, axis=(0.0, 1.0, 0.0))
     b.add_wall(DrumMantle(R, rot))
     if dim == 3:
-        b.add_wall(Plane((0.0, -L / 2, 0.0), (0.0, 1.0, 0.0), rotation=rot, name="end_plate_front"))
-        b.add_wall(Plane((0.0, L / 2, 0.0), (0.0, -1.0, 0.0), rotation=rot, name="end_plate_back"))
+        b.add_wall(Plane((0.0, -L / 2, 0.0), (0.0, 1.0, 0.0), rotation=rot, name="end_plate_front",
+                         mu=end_plate_mu))
+        b.add_wall(Plane((0.0, L / 2, 0.0), (0.0, -1.0, 0.0), rotation=rot, name="end_plate_back",
+                         mu=end_plate_mu))
     if len(geom):
         b.add_geometry(geom, motion=b.add_motion(rot), tag=-1)
     return b
@@ -68,11 +71,17 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
                incline_deg: float = 0.0, colouring: str = "layers", seed: int = 0,
                settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
                init_file: str | None = None, unsafe: bool = False, initial: dict | None = None,
-               baffle_spacing: float = 0.5):
+               baffle_spacing: float = 0.5, end_plate_mu: float | None = None,
+               fill_pattern: str = "lattice"):
     """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
     positions in the drum frame) or `initial` (dict x[, v] from our own run, e.g.
     settle.premix) replaces the fill-and-settle procedure; `baffle_spacing`: distance of
-    neighbouring baffle particles in grain diameters (baffles.py)."""
+    neighbouring baffle particles in grain diameters (baffles.py). 3D only: `end_plate_mu`,
+    the end plates' Coulomb coefficient (None: mu_pw), while the bed settles and while it
+    turns; `fill_pattern`, where the grains fall from: 'lattice' (fill.cubic_in_cylinder) or
+    'random' (fill.random_in_cylinder); ignored with `init_file` or `initial`."""
+    if fill_pattern not in ("lattice", "random"):
+        raise SSFInputError(f"fill_pattern must be one of lattice, random; got {fill_pattern!r}")
     R = D / 2
     d = material.d_p
     rng = np.random.default_rng(seed)
@@ -97,9 +106,10 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         if dim == 2:
             x0 = fill.hex_in_circle(R, n, d, rng=rng, exclude=(geom, gr))
         else:
-            x0 = fill.cubic_in_cylinder(R, L, n, d, rng=rng, exclude=(geom, gr))
+            place = fill.cubic_in_cylinder if fill_pattern == "lattice" else fill.random_in_cylinder
+            x0 = place(R, L, n, d, rng=rng, exclude=(geom, gr))
         # settle at rest (rotation off: cheaper and what the thesis does before turning)
-        still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L)
+        still = _builder(dim, material.with_(rotation=False), 0.0, R, geom, inc, L, end_plate_mu)
         still.add_grains(x0)
         x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt,
                    unsafe=unsafe)
@@ -111,7 +121,7 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         tag = (x[:, 1] > 0).astype(np.int32)
     else:
         raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
-    b = _builder(dim, material, omega, R, geom, inc, L)
+    b = _builder(dim, material, omega, R, geom, inc, L, end_plate_mu)
     b.add_grains(x, v=v, radius=radius, tag=tag)
     b.info["settled"] = not init_file   # our own settled or premixed bed
     b.info.update(n_geometry=len(geom))

@@ -3,8 +3,10 @@ and lets them settle) and for reading particle files.
 
 Contract: lattice functions return the n lowest (smallest z) non-overlapping lattice sites
 (m, shape (n, dim)) inside the region, at `spacing` x diameter, jittered by a seeded random
-amount far smaller than the gap, and clear of any `exclude` particles (baffles). They raise
-SSFInputError naming `n_particles` when the region cannot hold n grains.
+amount far smaller than the gap, and clear of any `exclude` particles (baffles); in 3D a
+settled bed keeps that lattice. `random_in_cylinder` places the grains at random instead (no two
+centres closer than d). They raise SSFInputError naming `n_particles` when the region cannot
+hold n grains.
 `load_particle_file(path, dim)` reads CSV (header with x, y[, z], radius[, vx, vy, vz][, tag]) or NPZ
 with the same keys; in 2D the columns are x and y (vertical) and are returned as (x, z).
 """
@@ -98,6 +100,65 @@ def cubic_in_cylinder(radius: float, length: float, n: int, d: float, spacing: f
         return pts[np.hypot(pts[:, 0], pts[:, 2]) <= radius - 0.5 * s]
     pts = _lowest_layers(layer, len(ax), n, what, exclude, 0.5 * s)
     return _jitter(pts, d, rng)
+
+
+def _centre_volume_below(h: float, rc: float, length: float) -> float:
+    """Volume (m^3) of the part of a cylinder of radius rc (m) and length `length` (m) about the
+    y axis that lies below height h (m) above its lowest line: circular segment x length."""
+    h = min(max(h, 0.0), 2 * rc)
+    return (rc * rc * np.arccos(1 - h / rc) - (rc - h) * np.sqrt(h * (2 * rc - h))) * length
+
+
+def random_in_cylinder(radius: float, length: float, n: int, d: float, rng=None, exclude=None,
+                       packing: float = 0.3, batch: int = 20000, max_rounds: int = 400) -> np.ndarray:
+    """3D: n non-overlapping centres (m, shape (n, 3)) of grains of diameter d (m) at random
+    (random sequential addition) inside a cylinder of `radius` (m) about the y axis, |y| <=
+    length/2 (m), clear of the `exclude` particles, in the cylinder's lowest part whose volume
+    holds them at the volume fraction `packing` (-; 0.3, below the 0.38 at which random addition
+    jams). Candidates are drawn `batch` at a time (at most about n, so that a small bed is not
+    packed denser than `packing`), for at most `max_rounds` rounds. The thesis' fill: "the
+    particles were placed in the drum and were allowed to fall freely"; a bed dropped from a
+    lattice settles as that lattice instead (docs/model.md section 2.4). Raises SSFInputError
+    naming n_particles when they do not fit."""
+    from scipy.optimize import brentq
+    from scipy.spatial import cKDTree
+    from .resources import check_bed
+    rng = rng or np.random.default_rng(0)
+    if n <= 0:
+        return np.zeros((0, 3))
+    what = f"drum of radius {radius} m and length {length} m"
+    check_bed(n, 3, (-radius, -length / 2, -radius), (radius, length / 2, radius), d, what)
+    rc, hl = radius - 0.5 * d, length / 2 - 0.5 * d          # where a centre may lie
+    if rc <= 0 or hl <= 0:
+        raise SSFInputError(f"the {what} is smaller than one grain diameter; allowed: diameter and "
+                            f"length > {d} m")
+    v_grain = np.pi * d ** 3 / 6
+    need = n * v_grain / packing
+    room = _centre_volume_below(2 * rc, rc, 2 * hl)
+    if need > room:
+        raise SSFInputError(f"n_particles = {n} does not fit in the {what} at random (volume fraction "
+                            f"{packing}); allowed: n_particles <= {int(room * packing / v_grain)} (or a "
+                            "lower fill, or fill_pattern = lattice)")
+    top = -rc + brentq(lambda h: _centre_volume_below(h, rc, 2 * hl) - need, 1e-12, 2 * rc)
+    keep = _excluder(exclude, 0.5 * d)
+    batch = min(batch, max(1000, n))
+    pts = np.zeros((0, 3))
+    for _ in range(max_rounds):
+        c = np.stack([rng.uniform(-rc, rc, batch), rng.uniform(-hl, hl, batch), rng.uniform(-rc, top, batch)], 1)
+        c = keep(c[np.hypot(c[:, 0], c[:, 2]) <= rc])
+        if len(pts):
+            dist, _ = cKDTree(pts).query(c, k=1, distance_upper_bound=d)
+            c = c[dist >= d]
+        # within the batch, a candidate is kept when no earlier kept candidate is within d
+        ok = np.ones(len(c), bool)
+        for i, j in sorted(cKDTree(c).query_pairs(d)):
+            if ok[i]:
+                ok[j] = False
+        pts = np.concatenate([pts, c[ok]])
+        if len(pts) >= n:
+            return pts[np.lexsort((pts[:, 0], pts[:, 2]))[:n]]
+    raise SSFInputError(f"n_particles = {n}: only {len(pts)} random places found in the {what} after "
+                        f"{max_rounds} rounds; allowed: fewer grains or fill_pattern = lattice")
 
 
 def cubic_in_cone(r_min: float, r_max: float, height: float, n: int, d: float, spacing: float = 1.15,

@@ -414,10 +414,17 @@ class GeometryContacts(_ContactTerm):
         return fi, tqi, ov, nt, nv
 
 
+def wall_mu(wall, mat) -> float:
+    """Coulomb coefficient (-) of grains against `wall`: its own `mu` where it has one (Plane),
+    else the material's mu_pw."""
+    mu = getattr(wall, "mu", None)
+    return mat.mu_pw if mu is None else mu
+
+
 @ti.data_oriented
 class WallContacts(_ContactTerm):
-    """Grains against the model's analytic walls (mu_pw, gamma_pw; the wall has infinite mass).
-    The overlap reported is relative to the grain diameter."""
+    """Grains against the model's analytic walls (mu_pw or the wall's own mu, gamma_pw; the wall
+    has infinite mass). The overlap reported is relative to the grain diameter."""
     name = "walls"
 
     def __init__(self, walls):
@@ -440,8 +447,8 @@ class WallContacts(_ContactTerm):
             if ti.static(s.rotation):
                 vrel_t += spin_velocity(self.spin(i), -ri * n)
             g = self.gamma_step(1, i, 0.0, dt)
-            fc, ft, visc, has_t = self.law(delta, n, self.vel_n(i) - vw, vrel_t, self.mat.mu_pw,
-                                           g, False)
+            mu = ti.static(wall_mu(w, self.mat))
+            fc, ft, visc, has_t = self.law(delta, n, self.vel_n(i) - vw, vrel_t, mu, g, False)
             if ti.static(s.rotation):
                 tn = torque(n, ft)
             ov = delta / (2 * ri)

@@ -8,7 +8,8 @@ Contract: a wall is an object with
   - `gap_np(x, t)` (numpy, shape (N, dim) -> (N,)): same gap on the host, used to refuse
     out-of-domain initial particles.
   - `drawables(t)`: outlines for the renderer; `describe()`: a JSON-able dict; `bounds()`:
-    (lo, hi) of the region it encloses, or None if it encloses nothing on its own.
+    (lo, hi) of the region it encloses, or None if it encloses nothing on its own;
+  - optionally `mu`: its own Coulomb coefficient (-), None for the material's mu_pw (Plane).
 The kernel loops over a scene's walls with `ti.static`, so each wall type and its parameters are
 compile-time constants and a scene pays only for the walls it has.
 2D coordinates are (x, z) with z up; 3D are (x, y, z) with z up.
@@ -20,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import taichi as ti
 
+from .errors import SSFInputError
 from .motions import Rotation  # noqa: F401 - walls take a Motion; re-exported
 
 
@@ -40,15 +42,23 @@ class Plane:
 
     point: a point on the plane (m); normal: into the domain; rotation: optional Rotation whose
     velocity the wall material has (drum end plates: friction against the turning plate).
+    mu: Coulomb coefficient (-) of this wall, or None for the material's mu_pw (the viscous
+    coefficient stays gamma_pw; mu = 0 makes a frictionless wall, e.g. drum end plates in a
+    study of their effect on axial mixing).
     `extent`: optional half-size (m) for drawing only."""
 
-    def __init__(self, point, normal, rotation: Rotation | None = None, name: str = "plane"):
+    def __init__(self, point, normal, rotation: Rotation | None = None, name: str = "plane",
+                 mu: float | None = None):
         self.point = tuple(float(c) for c in point)
         self.normal = _unit(normal)
         self.rotation = rotation
         self.moving = rotation is not None and rotation.omega != 0.0
         self.name = name
         self.dim = len(self.point)
+        if mu is not None and not (math.isfinite(float(mu)) and mu >= 0):
+            raise SSFInputError(f"wall {name!r}: friction mu must be a finite number >= 0 (or None "
+                                f"for the material's mu_pw); got {mu}")
+        self.mu = None if mu is None else float(mu)
 
     @ti.func
     def query(self, x, t):
@@ -75,8 +85,11 @@ class Plane:
         return None
 
     def describe(self):
-        return {"type": "plane", "name": self.name, "point_m": self.point, "normal": self.normal,
-                "omega_rad_s": self.rotation.omega if self.rotation else 0.0}
+        d = {"type": "plane", "name": self.name, "point_m": self.point, "normal": self.normal,
+             "omega_rad_s": self.rotation.omega if self.rotation else 0.0}
+        if self.mu is not None:   # only when set: the settled-bed cache keys of other walls stay
+            d["mu"] = self.mu
+        return d
 
 
 @ti.data_oriented

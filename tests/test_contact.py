@@ -641,10 +641,11 @@ def test_friction_cap_is_checked():
 
 # ------------------------------------------------------------------ friction on geometry particles
 
-def _first_step_on(surface, geometry_friction, v_t):
+def _first_step_on(surface, geometry_friction, v_t, wall_mu=None):
     """2D, gravity on: one grain resting (overlap m g / k) on top of a large static geometry
-    particle (surface='geometry') or on an analytic floor ('wall'), sliding at v_t; returns the
-    change of its horizontal velocity over the first step and dt."""
+    particle (surface='geometry') or on an analytic floor ('wall', with its own Coulomb
+    coefficient `wall_mu` unless None), sliding at v_t; returns the change of its horizontal
+    velocity over the first step and dt."""
     from ssf_taichi.engine import Simulation
     mat = WHEAT.with_(geometry_friction=geometry_friction, velocity_estimate="lagged")
     rg = 0.02
@@ -655,7 +656,7 @@ def _first_step_on(surface, geometry_friction, v_t):
         b.add_geometry([[0.0, 0.0]], radius=rg)
     else:
         b.add_grains([[0.0, mat.radius - deq]], v=[[v_t, 0.0]])
-        b.add_wall(Plane((0.0, 0.0), (0.0, 1.0), name="floor"))
+        b.add_wall(Plane((0.0, 0.0), (0.0, 1.0), name="floor", mu=wall_mu))
     sim = Simulation(b.finalize(np.array([-0.05, -0.03]), np.array([0.05, 0.06])))
     sim.advance(1, check=False)
     return sim.v.to_numpy()[0, 0] - v_t, sim.dt
@@ -678,3 +679,20 @@ def test_geometry_friction_choice(v_t):
     assert _first_step_on("wall", "grain", v_t)[0] == _first_step_on("wall", "wall", v_t)[0]
     with pytest.raises(SSFInputError, match="geometry_friction"):
         WHEAT.with_(geometry_friction="baffle")
+
+
+@pytest.mark.parametrize("v_t", [0.05, 1e-5])    # Coulomb branch, viscous branch
+def test_plane_own_friction_coefficient(v_t):
+    """A Plane's own mu replaces mu_pw for the grains on it (the drum end-plate study): in the
+    Coulomb branch a grain loses mu g dt of speed (0.3, not mu_pw 1.5), in the viscous branch
+    still gamma_pw v dt / m; mu = 0 makes the plane frictionless in both branches (the viscous
+    force is capped at mu |F_n| = 0). A negative mu is refused, naming it."""
+    dv, dt = _first_step_on("wall", "wall", v_t, wall_mu=0.3)
+    if v_t > 1e-3:
+        assert dv == pytest.approx(-0.3 * GRAVITY * dt, rel=1e-6)
+    else:
+        assert dv == pytest.approx(-WHEAT.gamma_pw * v_t * dt / M, rel=1e-6)
+    assert _first_step_on("wall", "wall", v_t, wall_mu=0.0)[0] == 0.0
+    for bad in (-0.1, float("inf")):
+        with pytest.raises(SSFInputError, match="mu must be a finite number >= 0"):
+            Plane((0.0, 0.0), (0.0, 1.0), name="floor", mu=bad)

@@ -16,9 +16,10 @@ reaction torque with the wrong sign passed the whole suite. Here:
     force F_n n + F_t on i and its opposite on a grain j; torque (-r_i n) x F_t on i and
     (r_j n) x (-F_t) on j; gravity m g on every grain.
   (mu, gamma) = (mu_pp, gamma_pp) between grains, (mu_pw, gamma_pw) against walls and geometry
-  particles; gamma_eff = gamma (explicit law) or its exponential-integration value, in the one
-  helper `viscous_gamma`. Walls: plane / drum-mantle geometry written here in numpy, the wall
-  material moving with its Rotation at the foot point x - gap n. Geometry particles: positions
+  particles (mu: a plane's own coefficient where it has one); gamma_eff = gamma (explicit
+  law) or its exponential-integration value, in the one helper `viscous_gamma`. Walls: plane /
+  drum-mantle geometry written here in numpy, the wall material moving with its Rotation at the
+  foot point x - gap n. Geometry particles: positions
   rotated with their Rotation, velocity the prescribed displacement over one step,
   (x(t+dt) - x(t)) / dt (docs/model.md section 1.5), no spin, no reaction.
 - `Simulation.compute_forces()` of every entry of `KERNEL_VARIANTS` must equal it to 1e-9 of
@@ -236,12 +237,15 @@ def reference(st, mat, gravity, walls, geom, dt):
     for wall in walls:
         gap, n, vw = wall_geometry(wall, x)
         sel = r - gap > 0
-        parts.append((np.flatnonzero(sel), r[sel] - gap[sel], n[sel], v[sel] - vw[sel]))
+        own = getattr(wall, "mu", None)                     # a plane's own Coulomb coefficient
+        mu = mat.mu_pw if own is None else own
+        parts.append((np.flatnonzero(sel), r[sel] - gap[sel], n[sel], v[sel] - vw[sel],
+                      np.full(int(sel.sum()), mu)))
     if parts:
         i = np.concatenate([p[0] for p in parts])
         apply("wall", i, i, np.concatenate([p[1] for p in parts]),
               np.concatenate([p[2] for p in parts]), np.concatenate([p[3] for p in parts]),
-              mat.mu_pw, mat.gamma_pw, False, r[i])
+              np.concatenate([p[4] for p in parts]), mat.gamma_pw, False, r[i])
     return dict(f=f, tq=tq, contacts=contacts)
 
 
@@ -255,7 +259,8 @@ N_GEOM = 8
 
 def _random_bed(dim, mat, seed, speed=1.0):
     """Polydisperse grains (r in 0.85..1.15 r0, m in 0.7..1.4 m0) placed at random in a drum
-    (2D: circle R = 30 mm; 3D: cylinder R = 20 mm about y, L = 30 mm with turning end plates),
+    (2D: circle R = 30 mm; 3D: cylinder R = 20 mm about y, L = 30 mm with turning end plates,
+    the back one with its own Coulomb coefficient 0.4 instead of mu_pw),
     overlapping each other by up to 18 % of the contact distance, the walls by up to 0.3 r and
     a line of N_GEOM geometry particles (radius 0.6 r0) on a second Rotation about an
     off-centre (3D: oblique) axis; two grains per geometry particle are placed touching it
@@ -269,7 +274,7 @@ def _random_bed(dim, mat, seed, speed=1.0):
     walls = [DrumMantle(R, drum)]
     if dim == 3:
         walls += [Plane((0.0, -L / 2, 0.0), (0.0, 1.0, 0.0), rotation=drum, name="front"),
-                  Plane((0.0, L / 2, 0.0), (0.0, -1.0, 0.0), rotation=drum, name="back")]
+                  Plane((0.0, L / 2, 0.0), (0.0, -1.0, 0.0), rotation=drum, name="back", mu=0.4)]
     rg = 0.6 * R0
     if dim == 2:
         g0, gdir = np.array([-0.012, -0.006]), np.array([0.8, 0.6])

@@ -105,6 +105,9 @@ FIRST_TESTS = {
     "ssf_taichi/reorder.py": ("tests/test_reorder.py",),
     "ssf_taichi/state.py": ("tests/test_reorder.py",),
     "ssf_taichi/modules/sampling.py": ("tests/test_moisture_metrics.py", "tests/test_water.py"),
+    "ssf_taichi/fill.py": ("tests/test_drum3d_options.py",),
+    "ssf_taichi/analysis/packing.py": ("tests/test_drum3d_options.py",),
+    "ssf_taichi/analysis/kinematics.py": ("tests/test_drum3d_options.py",),
 }
 DEFAULT_TIMEOUT_S = 900
 #: top-level entries of the repository that are not copied
@@ -133,6 +136,7 @@ TP, DA = "ssf_taichi/twophase/solver.py", "ssf_taichi/twophase/darcy.py"
 TG, TPA, TM = "ssf_taichi/twophase/grid.py", "ssf_taichi/twophase/params.py", "ssf_taichi/twophase/module.py"
 SU, MO2, SA = "ssf_taichi/analysis/surface.py", "ssf_taichi/analysis/moisture.py", "ssf_taichi/modules/sampling.py"
 FLL, RO = "ssf_taichi/analysis/flowing_layer.py", "ssf_taichi/reorder.py"
+FI, PK, KI = "ssf_taichi/fill.py", "ssf_taichi/analysis/packing.py", "ssf_taichi/analysis/kinematics.py"
 
 MUTANTS: tuple[Mutant, ...] = (
     # ---------------------------------------------------------------- normal force (Eq. 2.1)
@@ -250,9 +254,14 @@ MUTANTS: tuple[Mutant, ...] = (
       "mu = self.mat.mu_pp\n            if ti.static(kind == 1 and self.geometry_term",
       "grain-geometry contacts (baffles, blades) use the grain-grain mu_pp"),
     M("forces.wall_mu_is_pair_mu", F,
-      "vrel_t, self.mat.mu_pw,",
-      "vrel_t, self.mat.mu_pp,",
+      "return mat.mu_pw if mu is None else mu",
+      "return mat.mu_pp if mu is None else mu",
       "analytic-wall contacts use the grain-grain mu_pp"),
+    M("forces.plane_own_mu_ignored", F,
+      "return mat.mu_pw if mu is None else mu",
+      "return mat.mu_pw",
+      "a plane's own Coulomb coefficient (drum3d end_plate_friction) is ignored: the plate keeps "
+      "mu_pw"),
     M("forces.gamma_pp_pw_swapped", F,
       "gamma = self.mat.gamma_pp if ti.static(grain_pair) else self.mat.gamma_pw",
       "gamma = self.mat.gamma_pw if ti.static(grain_pair) else self.mat.gamma_pp",
@@ -947,6 +956,24 @@ MUTANTS: tuple[Mutant, ...] = (
       'out["sd"][b] = vb[sel].std()',
       'out["sd"][b] = vb[sel].var()',
       "the slice spread reported as a variance"),
+    # ---------------------------------------------------------------- the 3D fill and its read-out
+    M("fill.random_batch_overlaps", FI,
+      "            if ok[i]:\n                ok[j] = False",
+      "            if ok[i]:\n                pass",
+      "random places drawn in one batch may overlap each other"),
+    M("fill.random_outside_the_mantle", FI,
+      "c = keep(c[np.hypot(c[:, 0], c[:, 2]) <= rc])",
+      "c = keep(c[np.hypot(c[:, 0], c[:, 2]) <= radius])",
+      "random places reach into the mantle (a centre closer than d / 2 to it)"),
+    M("kinematics.rate_sense", KI,
+      "q = (x[:, 2] * v[:, 0] - x[:, 0] * v[:, 2]) / (r2 * omega_rad_s)",
+      "q = (x[:, 0] * v[:, 2] - x[:, 2] * v[:, 0]) / (r2 * omega_rad_s)",
+      "a grain turning with the drum reads as carried back: the bed looks like one flowing layer"),
+    M("packing.parallel_bonds_not_aligned", PK,
+      "aligned = (c < 0.1) | (c > 0.9)",
+      "aligned = c < 0.1",
+      "bonds along the drum axis do not count as lattice bonds (a cubic lattice reads two "
+      "thirds aligned)"),
 
 )
 

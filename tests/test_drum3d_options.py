@@ -1,0 +1,104 @@
+"""drum3d study options (docs/model.md sections 2.1 and 2.4) and the packing read-out they are judged by.
+
+- `analysis.packing_order`: a simple-cubic lattice has every bond along its axes (share 1,
+  coordination 6 less the surface), the same lattice turned 45 degrees about x has a third of
+  its bonds aligned with y and all with x, random points a fifth.
+- `analysis.rate_profile`: a bed turning as a solid body reads q = 1 in every band, one at
+  half the drum's rate 0.5, grains carried back count as flowing; the drum's sense is honoured.
+- `end_plate_friction` reaches the two end plates (their own Coulomb coefficient) and nothing
+  else; the default leaves them at the wall's mu_pw (mu None).
+- `fill_pattern`: the default fill settles as the lattice it was dropped from (most bonds
+  aligned with the axes), grains dropped from random places (no two closer than d, all in the
+  drum) settle as a random packing (about a fifth aligned, hardly a grain in a lattice).
+"""
+import numpy as np
+import pytest
+
+from ssf_taichi.analysis import packing_order, rate_profile
+from ssf_taichi.errors import SSFInputError
+
+D_P = 4.9e-3
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(ssf_cache, monkeypatch):
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+
+
+def _lattice(k=10, spacing=1.0):
+    g = np.arange(k) * spacing * D_P
+    return np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+
+
+def test_packing_order_of_lattices_and_random_points():
+    x = _lattice()
+    o = packing_order(x, D_P)
+    assert o["aligned_share"] == 1.0 and o["lattice_grains"] == 1.0
+    assert o["coordination"] == pytest.approx(3 * 2 * 9 / 10)     # 3 axes x 2 x (k - 1) / k
+    c, s = np.cos(np.pi / 4), np.sin(np.pi / 4)
+    turned = x @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]]).T    # 45 degrees about x
+    assert packing_order(turned, D_P, axis=1)["aligned_share"] == pytest.approx(1 / 3)
+    assert packing_order(turned, D_P, axis=0)["aligned_share"] == 1.0
+    rng = np.random.default_rng(0)
+    r = packing_order(rng.uniform(0, 20 * D_P, (4000, 3)), D_P, reach=3.0)
+    assert r["aligned_share"] == pytest.approx(0.2, abs=0.02)
+
+
+@pytest.mark.parametrize("omega", [0.21, -0.5])
+def test_rate_profile_reads_solid_body_lag_and_backflow(omega):
+    rng = np.random.default_rng(2)
+    R = 0.15
+    rho = R * np.sqrt(rng.uniform(0.01, 1.0, 5000))
+    th = rng.uniform(0, 2 * np.pi, 5000)
+    x = np.stack([rho * np.cos(th), rng.uniform(-0.1, 0.1, 5000), rho * np.sin(th)], 1)
+    solid = omega * np.stack([x[:, 2], np.zeros(5000), -x[:, 0]], 1)      # omega e_y x r
+    deep = (R - rho) / D_P >= 10
+    v = np.where(deep[:, None], -solid, 0.5 * solid)      # the outer 10 d lag, the rest flows back
+    full = rate_profile(x, solid, omega, R, D_P)
+    assert all(b["median_q"] == pytest.approx(1.0) and b["solid"] == 1.0 for b in full)
+    bands = rate_profile(x, v, omega, R, D_P, bands_d=(0, 5, 10, 40))
+    assert [b["median_q"] for b in bands] == pytest.approx([0.5, 0.5, -1.0])
+    assert [b["flowing"] for b in bands] == [0.0, 0.0, 1.0] and bands[0]["solid"] == 0.0
+    half = rate_profile(x, v, omega, R, D_P, bands_d=(0, 5), select=x[:, 1] > 0)[0]
+    assert 0 < half["n"] < bands[0]["n"]
+
+
+def _drum3d(**over):
+    from ssf_taichi.scene import Context, load_scene, resolve_params
+    scene = load_scene("drum3d")
+    p = resolve_params(scene, {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
+                               **over})
+    return scene.build(p, Context(log=lambda s: None)).model
+
+
+def test_end_plate_friction_reaches_the_plates(ti_cpu):
+    plates = lambda m: {w.name: w.mu for w in m.walls if w.name.startswith("end_plate")}   # noqa: E731
+    assert plates(_drum3d(end_plate_friction=0.25, settle_time=0.0)) == {"end_plate_front": 0.25,
+                                                                         "end_plate_back": 0.25}
+    default = _drum3d(settle_time=0.0)
+    assert plates(default) == {"end_plate_front": None, "end_plate_back": None}
+    assert all(getattr(w, "mu", None) is None for w in default.walls)
+
+
+def test_random_fill_settles_a_random_bed(ti_cpu):
+    lattice = packing_order(np.asarray(_drum3d().x), D_P)
+    rand = packing_order(np.asarray(_drum3d(fill_pattern="random").x), D_P)
+    assert lattice["aligned_share"] > 0.8 and lattice["lattice_grains"] > 0.8, lattice
+    assert rand["aligned_share"] < 0.3 and rand["lattice_grains"] < 0.1, rand
+
+
+def test_random_places_do_not_overlap_and_stay_inside():
+    from scipy.spatial import cKDTree
+
+    from ssf_taichi import fill
+    R, L = 0.05, 0.05
+    x = fill.random_in_cylinder(R, L, 1200, D_P, rng=np.random.default_rng(1))   # room for 1560
+    assert len(x) == 1200
+    assert cKDTree(x).query(x, k=2)[0][:, 1].min() >= D_P
+    assert np.hypot(x[:, 0], x[:, 2]).max() <= R - D_P / 2 and np.abs(x[:, 1]).max() <= L / 2 - D_P / 2
+    lo, hi = np.quantile(x[:, 1], [0.02, 0.98])     # spread along the whole drum
+    assert lo < -0.4 * L and hi > 0.4 * L
+    # in the lowest part whose volume holds them at 0.3 (a quarter of the drum for 400 grains)
+    assert fill.random_in_cylinder(R, L, 400, D_P)[:, 2].max() < -0.25 * R
+    with pytest.raises(SSFInputError, match="n_particles = 2000 does not fit .* n_particles <= 1560"):
+        fill.random_in_cylinder(R, L, 2000, D_P)
