@@ -2,13 +2,15 @@
 
 The thesis' drum (D 0.3 m, L 0.2 m, 36000 grains, 2 rpm): axial mixing of two axial halves
 without baffles, with four straight baffles (grain rotation on, as in the thesis) and with four
-curved baffles (axis inclined 20 degrees), plus radial mixing of two horizontal layers with
-curved baffles. Each run turns --rotations rotations (thesis 5 and 7; at least 3.5); reported:
+curved baffles (axis inclined 20 degrees), coloured both ways at once (drum3d colouring=both:
+one run gives the radial mixing of two horizontal layers and the axial mixing of two halves;
+the grains' motion does not depend on their colour). Each run turns --rotations rotations (thesis 5 and 7; at least 3.5); reported:
 the dispersion coefficient D fitted to the axial profiles (Eq. 3.10, 9 terms; docs/model.md
 section 4) against Table 3.I (simulation / experiment: 4e-5 / 7e-5 m^2/rev without baffles,
 1.6e-4 / 5e-4 with straight baffles), the rotations to S = 0.9 extrapolated by Eq. 3.10 (thesis
 122 / 28), the mean radial entropy and, for curved baffles, the rotations to S = 0.9 of the
-slice entropy (thesis: about 3); for a run under way, D and the rotations to S = 0.9 so far,
+measured slice entropy (Eq. 3.11 of the axial profile; thesis: about 3) and of the radial
+entropy; for a run under way, D and the rotations to S = 0.9 so far,
 fitted to the axial profiles in its checkpoint (interim: the thesis fits 5-7 rotations). Each case's axial profiles are plotted as Fig. 3.6 in its run
 folder (plots/axial_profiles.png). The runs are one sweep (resumable: a killed or interrupted
 run continues from its checkpoint, so the ~1 h per rotation per run can span sessions). All
@@ -48,8 +50,7 @@ from pathlib import Path
 CASES = {
     "none": ({"baffles": "none", "colouring": "halves"}, (4e-5, 7e-5), (122, 64)),
     "straight": ({"baffles": "straight", "colouring": "halves"}, (1.6e-4, 5e-4), (28, 9)),
-    "curved": ({"baffles": "curved", "colouring": "halves"}, (None, None), (3, "3-4")),
-    "curved_radial": ({"baffles": "curved", "colouring": "layers"}, (None, None), (None, None)),
+    "curved": ({"baffles": "curved", "colouring": "both"}, (None, None), (3, "3-4")),
 }
 #: variant -> scene parameters it changes (a study of the no-baffle D, module docstring)
 VARIANTS = {
@@ -85,14 +86,28 @@ def run(a, out: Path):
         print("error:", e)
 
 
-def _metrics_rotations(path: Path) -> list:
-    """The last `rotations` value of a metrics.csv, as a one-element list (empty without one)."""
+def _metrics(path: Path) -> dict:
+    """Columns of a metrics.csv as float arrays (nan where blank; empty without the file)."""
     import csv
+    import numpy as np
     if not path.is_file():
-        return []
+        return {}
     with open(path, newline="") as f:
-        rows = [r for r in csv.DictReader(f) if r.get("rotations")]
-    return [float(rows[-1]["rotations"])] if rows else []
+        rows = list(csv.DictReader(f))
+    def num(v):
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            return np.nan
+    return {k: np.array([num(r.get(k)) for r in rows]) for k in (rows[0] if rows else {})}
+
+
+def _last(col):
+    """The last finite value of a column, or None."""
+    import numpy as np
+    if col is None or not np.isfinite(col).any():
+        return None
+    return float(col[np.isfinite(col)][-1])
 
 
 def interim_dispersion(run: Path):
@@ -160,6 +175,7 @@ def kinematics(files, rpm: float, d: float = 4.9e-3, radius: float = 0.15, lengt
 
 
 def report(a, out: Path):
+    import numpy as np
     print(f"{'case':<30} {'rotations':>9} {'D (m2/rev)':>11} {'thesis sim/exp':>16} {'N to S=0.9':>11} "
           f"{'thesis':>9} {'radial S':>9} {'run h':>6}")
     rows = []
@@ -178,10 +194,22 @@ def report(a, out: Path):
         rs = s.get("results", {})
         rot = s.get("simulated_time_s", 0.0) * a.rpm / 60
         if s.get("status") != "completed":   # a run under way: how far its metrics have got
-            rot = max([rot] + _metrics_rotations(runs[0] / "metrics.csv"))
-        D = rs.get("dispersion_m2_per_rev")
-        n = rs.get("rotations_to_axial_mixed")
-        by_rot = {int(k): v for k, v in (rs.get("dispersion_by_rotation_m2_per_rev") or {}).items()}
+            from ssf_taichi.analysis import mixing_time
+            m = _metrics(runs[0] / "metrics.csv")
+            rot = max(rot, _last(m.get("rotations")) or 0.0)
+            rs = dict(rs)
+            for key, col in (("final_entropy", "entropy"), ("final_axial_entropy", "axial_entropy")):
+                rs.setdefault(key, _last(m.get(col)))
+            if m.get("rotations") is not None:
+                for key, col in (("mixing_time_rotations", "entropy"),
+                                 ("rotations_to_axial_mixed_measured", "axial_entropy")):
+                    if m.get(col) is not None and np.isfinite(m[col]).any():
+                        rs.setdefault(key, mixing_time(m["rotations"], m[col]))
+        convective = d_th[0] is None   # curved baffles: no diffusion fit (docs/model.md 4.3)
+        D = None if convective else rs.get("dispersion_m2_per_rev")
+        n = rs.get("rotations_to_axial_mixed_measured" if convective else "rotations_to_axial_mixed")
+        by_rot = {} if convective else {
+            int(k): v for k, v in (rs.get("dispersion_by_rotation_m2_per_rev") or {}).items()}
         interim = None
         if s.get("status") != "completed" and D is None and fixed["colouring"] == "halves":
             D, interim, n, by_rot = interim_dispersion(runs[0])   # so far, from the checkpoint's profiles
@@ -191,6 +219,8 @@ def report(a, out: Path):
                    D_by_rotation=by_rot,
                    radial_entropy=rs.get("final_entropy"),
                    mixing_rotations=rs.get("mixing_time_rotations"),
+                   axial_entropy=rs.get("final_axial_entropy"),
+                   axial_mixing_rotations_measured=rs.get("rotations_to_axial_mixed_measured"),
                    run_h=(s.get("total_time_s") or s.get("checkpoint", {}).get("wall_time_s") or 0) / 3600)
         rows.append(row)
         def f(v, spec):
@@ -198,6 +228,11 @@ def report(a, out: Path):
         print(f"{label:<30} {rot:>9.2f} {f(D, '.2e'):>11} {th_d:>16} {f(n, '.0f'):>11} {str(n_th[0]):>9} "
               f"{f(rs.get('final_entropy'), '.3f'):>9} {row['run_h']:>6.1f}  ({s.get('status')}"
               + (f"; D so far, from the profiles of {interim:.2f} rotations)" if interim else ")"))
+        if convective:   # measured, not extrapolated: the axial slice entropy and the radial entropy
+            print(f"{'':<30} measured: axial slice entropy {f(rs.get('final_axial_entropy'), '.3f')}, "
+                  f"S = 0.9 at {f(n, '.2f')} rotations (thesis {n_th[0]} sim / {n_th[1]} exp); radial "
+                  f"entropy {f(rs.get('final_entropy'), '.3f')}, S = 0.9 at "
+                  f"{f(rs.get('mixing_time_rotations'), '.2f')} rotations")
         if by_rot:   # the thesis' read-out: one profile, one fit (after 5: 3.9e-5 sim / 7.1e-5 exp, no baffles)
             print(f"{'':<30} D from each whole rotation's profile alone: "
                   + ", ".join(f"{k}: {v:.2e}" for k, v in by_rot.items()))

@@ -5,7 +5,9 @@ with the mantle (normal force along y plus friction, Eq. 3.3; `end_plate_frictio
 Coulomb coefficient for a study of their effect, default the wall's mu_pw). Filled at rest: the
 grains fall from a cubic lattice (default) or from random places (`fill_pattern`) and settle,
 coloured in two horizontal layers (radial mixing) or two axial halves (axial mixing: y > 0 is
-colour 1), then turned.
+colour 1), or both at once (`colouring=both`: tag = half + 2 layer, four tags; the radial
+entropy reads the layer bit and the axial profiles the half bit, so that one run of a design
+measures its radial and its axial mixing), then turned.
 Baffles (height 2/3 R by default, geometry particles turning with the drum):
   straight: four plates normal to the mantle along the full length;
   curved (a Decision, docs/model.md section 2.3): four helical strips on the mantle, each
@@ -43,7 +45,8 @@ PARAMS = [
     Param("incline_deg", -1.0, "deg", "drum axis inclination; < 0 = 20 for curved, else 0", lo=-1.0, hi=45.0),
     Param("rotation", "auto", "-", "integrate grain spins (auto: on for straight baffles)",
           choices=("auto", "on", "off")),
-    Param("colouring", "halves", "-", "initial colours", choices=("halves", "layers")),
+    Param("colouring", "halves", "-", "initial colours: axial halves, horizontal layers or both "
+          "(four tags, radial and axial mixing from one run)", choices=("halves", "layers", "both")),
     Param("view", "top", "-", "frame view", choices=("top", "end", "section")),
     Param("init_file", "", "-", "CSV/NPZ particle file (x, y=axial, z, radius[, v..][, tag]) instead of fill-and-settle"),
     Param("settle_time", 0.6, "s", "maximum settling time", lo=0.0, hi=20.0),
@@ -53,6 +56,9 @@ PARAMS = [
           "cubic lattice or random places", choices=("lattice", "random")),
 ]
 DEFAULT_RUN = {"rotations": 0.25}
+#: legend texts of the colours (y > 0: the half at the positive axial end)
+TAG_NAMES = {"halves": {0: "half y < 0", 1: "half y > 0"}, "layers": {0: "lower layer", 1: "upper layer"},
+             "both": {0: "lower, y < 0", 1: "lower, y > 0", 2: "upper, y < 0", 3: "upper, y > 0"}}
 #: small, fast variant used by the scene smoke test (tests/test_scenes.py)
 SMOKE_TEST = {"set": {"n_particles": 300, "diameter": 0.1, "length": 0.04, "baffles": "straight",
                       "settle_time": 0.15, "rpm": 10.0}, "duration_s": 0.01}
@@ -88,6 +94,9 @@ def build(p, ctx):
     if p["colouring"] == "halves":
         analysis["entropy"] = None
         analysis["axial"] = {"length": L, "n_slices": 10}
+    elif p["colouring"] == "both":    # tag bit 1: layer (radial entropy), bit 0: half (axial)
+        analysis["entropy"]["tag_bit"] = 1
+        analysis["axial"] = {"length": L, "n_slices": 10, "tag_bit": 0}
     draw_geometry = True
     if p["view"] == "top":
         # camera above the drum looking down: screen (x, y), depth -z (the renderer looks
@@ -104,6 +113,7 @@ def build(p, ctx):
         project, overlay = None, [("circle", 0.0, 0.0, R)]
     return Setup(model=model, view=view, omega=omega, analysis=analysis, project=project,
                  overlay=overlay, draw_geometry=draw_geometry, results={"froude": froude(omega, R)},
+                 tag_names=TAG_NAMES.get(p["colouring"]),
                  parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
                                 "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
                                 "incline_rad": math.radians(inc), "n_particles": n,

@@ -17,8 +17,8 @@ import math
 
 import numpy as np
 
-from .analysis import (axial_profile, dispersion_by_rotation, entropy_3d_slices, entropy_of_mixing,
-                       fit_dispersion, mixing_time, rotations_to_mixed, surface_angle)
+from .analysis import (axial_entropy, axial_profile, dispersion_by_rotation, entropy_3d_slices,
+                       entropy_of_mixing, fit_dispersion, mixing_time, rotations_to_mixed, surface_angle)
 from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import GEOMETRY_RGB, decorate, pad_view, render, scalar_colors, tag_colors, view_label
@@ -39,6 +39,26 @@ def field_label(name: str) -> tuple:
     return FIELD_LABELS.get(name, (name.replace("_", " "), ""))
 
 
+def colours(tag, cfg: dict) -> np.ndarray:
+    """The two colours (0, 1) an analysis reads from the grains' tags: the tags themselves, or
+    with cfg['tag_bit'] = b one bit of them (a scene that colours two ways at once, e.g.
+    drum3d colouring=both: bit 0 the axial half, bit 1 the horizontal layer)."""
+    tag = np.asarray(tag)
+    b = cfg.get("tag_bit")
+    return tag if b is None else (tag >> int(b)) & 1
+
+
+def _entropy(st, ent: dict) -> float:
+    """The entropy of mixing of the state's grains as the scene's analysis 'entropy' asks: mean
+    over axial slices (3D, n_slices) or over the whole bed."""
+    tag = colours(st["tag"], ent)
+    if ent.get("n_slices"):
+        _per, mean = entropy_3d_slices(st["x"], tag, ent["cell_size"], ent["n_slices"], axis=1,
+                                       axis_range=ent.get("axis_range"))
+        return float(mean)
+    return float(entropy_of_mixing(st["x"], tag, ent["cell_size"]))
+
+
 class RunAnalysis:
     def __init__(self, setup, sim, writer):
         self.setup, self.sim, self.writer = setup, sim, writer
@@ -56,13 +76,7 @@ class RunAnalysis:
         row = dict(time_s=sim.t, rotations=rot if rot is not None else "")
         ent = cfg.get("entropy")
         if ent and sim.n:
-            x = st["x"]
-            if ent.get("n_slices"):
-                per, mean = entropy_3d_slices(x, st["tag"], ent["cell_size"], ent["n_slices"], axis=1,
-                                              axis_range=ent.get("axis_range"))
-                row["entropy"] = float(mean)
-            else:
-                row["entropy"] = float(entropy_of_mixing(x, st["tag"], ent["cell_size"]))
+            row["entropy"] = _entropy(st, ent)
         else:
             row["entropy"] = ""
         srf = cfg.get("surface")
@@ -75,9 +89,12 @@ class RunAnalysis:
         row["viscous_share"] = diag["viscous_contacts"] / nt if nt else ""
         ax = cfg.get("axial")
         if ax and sim.n:
-            c, C = axial_profile(st["x"][:, 1], st["tag"], ax["length"], ax["n_slices"])
+            c, C = axial_profile(st["x"][:, 1], colours(st["tag"], ax), ax["length"], ax["n_slices"])
             self.profiles.append((rot or 0.0, c, C))
             row["axial_mixed_fraction_left"] = float(np.nanmean(C[: len(C) // 2]))
+            # entropy of the slice profile (Eq. 3.11): measured axial mixing, where diffusion
+            # (Eq. 3.10) does not describe it (curved baffles mix by convection)
+            row["axial_entropy"] = float(axial_entropy(C))
         for m in sim.model.modules:
             row.update(m.metrics(sim))
         self.writer.metric(row)
@@ -125,21 +142,17 @@ class RunAnalysis:
             parts.append(f"{rot:.2f} rotations")
         ent = setup.analysis.get("entropy")
         if ent and sim.n:
-            if ent.get("n_slices"):
-                _per, S = entropy_3d_slices(st["x"], st["tag"], ent["cell_size"], ent["n_slices"], axis=1,
-                                            axis_range=ent.get("axis_range"))
-            else:
-                S = entropy_of_mixing(st["x"], st["tag"], ent["cell_size"])
-            parts.append(f"entropy S = {float(S):.3f}")
+            parts.append(f"entropy S = {_entropy(st, ent):.3f}")
         ax = setup.analysis.get("axial")
         if ax and sim.n:
-            _c, C = axial_profile(st["x"][:, 1], st["tag"], ax["length"], ax["n_slices"])
+            _c, C = axial_profile(st["x"][:, 1], colours(st["tag"], ax), ax["length"], ax["n_slices"])
             parts.append(f"tag-1 fraction in the left half {float(np.nanmean(C[: len(C) // 2])):.3f}")
         legend = colorbar = None
         col = setup.color
         if col == "tag":
             tags = np.unique(st["tag"])[:8]
-            legend = [(f"tag {int(t)}", tag_colors([t])[0]) for t in tags]
+            names = setup.tag_names or {}
+            legend = [(names.get(int(t), f"tag {int(t)}"), tag_colors([t])[0]) for t in tags]
         else:
             mod = sim.model.module(col[0])
             vals = mod.particle_values(sim)
@@ -223,6 +236,13 @@ class RunAnalysis:
                                                    if D > 0 else None)
             else:
                 res["dispersion_m2_per_rev"] = None
+            sa = w.column("axial_entropy")
+            if np.isfinite(sa).any():   # measured, not extrapolated: the read-out without diffusion
+                res["final_axial_entropy"] = float(sa[np.isfinite(sa)][-1])
+                res["rotations_to_axial_mixed_measured"] = mixing_time(rot, sa, MIXED_ENTROPY)
+                plots.plot_series(w.dir / "plots" / "axial_entropy.png", rot, {"axial slice entropy": sa},
+                                  "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
+                                  "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
         for m in self.sim.model.modules:
             res[m.name] = m.summary(self.sim)
             if hasattr(m, "plots"):

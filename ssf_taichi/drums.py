@@ -119,8 +119,11 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         tag = layer_tags(x, axis=-1)
     elif colouring == "halves":
         tag = (x[:, 1] > 0).astype(np.int32)
+    elif colouring == "both" and dim == 3:
+        # bit 0: the axial half (y > 0), bit 1: the horizontal layer (upper half of the grains)
+        tag = ((x[:, 1] > 0) + 2 * layer_tags(x, axis=-1)).astype(np.int32)
     else:
-        raise ValueError(f"colouring must be layers or halves; got {colouring!r}")
+        raise ValueError(f"colouring must be layers or halves (or both, in 3D); got {colouring!r}")
     b = _builder(dim, material, omega, R, geom, inc, L, end_plate_mu)
     b.add_grains(x, v=v, radius=radius, tag=tag)
     b.info["settled"] = not init_file   # our own settled or premixed bed

@@ -157,6 +157,7 @@ class Setup:
     color: 'tag', (module, field, vmin, vmax) for scalar colouring, or (module, field, palette)
     for a categorical field (integer classes indexing the (K, 3) RGB palette).
     lines: optional sim -> (M, 2, dim) array of segments (m) drawn over the grains (e.g. bonds).
+    tag_names: optional {tag: legend text} for color 'tag' (default 'tag N').
     """
     model: Any
     view: Any
@@ -173,6 +174,7 @@ class Setup:
     overlay: list | None = None
     draw_geometry: bool = True
     lines: Callable | None = None
+    tag_names: dict | None = None
     #: optional Simulation class/factory (same arguments as Simulation), e.g.
     #: trajectory.FrozenSimulation for a static bed or ReplaySimulation for post-processing
     simulation: Callable | None = None

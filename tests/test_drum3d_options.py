@@ -10,6 +10,10 @@
 - `fill_pattern`: the default fill settles as the lattice it was dropped from (most bonds
   aligned with the axes), grains dropped from random places (no two closer than d, all in the
   drum) settle as a random packing (about a fifth aligned, hardly a grain in a lattice).
+- `colouring=both`: the tags carry the axial half in bit 0 and the horizontal layer in bit 1;
+  a run reads the same radial entropy as `layers` and the same axial profile as `halves` from
+  the same bed, plus the measured axial slice entropy (0 for unmixed halves, ~1 for a bed whose
+  halves are mixed) and when it reached 0.9.
 """
 import numpy as np
 import pytest
@@ -102,3 +106,36 @@ def test_random_places_do_not_overlap_and_stay_inside():
     assert fill.random_in_cylinder(R, L, 400, D_P)[:, 2].max() < -0.25 * R
     with pytest.raises(SSFInputError, match="n_particles = 2000 does not fit .* n_particles <= 1560"):
         fill.random_in_cylinder(R, L, 2000, D_P)
+
+
+def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
+    import csv
+    import json
+
+    from ssf_taichi.analysis import axial_entropy
+    from ssf_taichi.analysis_run import colours
+    from ssf_taichi.run import run_scene
+    from ssf_taichi.settle import layer_tags
+    m = _drum3d(colouring="both")
+    x, tag = np.asarray(m.x), np.asarray(m.tag)[: m.n_grains]
+    assert np.array_equal(tag & 1, x[:, 1] > 0) and np.array_equal(tag >> 1, layer_tags(x))
+    assert np.array_equal(colours(tag, {"tag_bit": 1}), layer_tags(x))
+    assert np.array_equal(colours(tag, {}), tag)
+    first = {}
+    for col in ("both", "layers", "halves"):
+        out = tmp_path / col
+        summ = run_scene("drum3d", {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
+                                    "colouring": col, "rpm": 10.0}, duration_s=0.02, out_dir=out,
+                         frames=0, movie="none", progress=False, log=lambda s: None)
+        with open(out / "metrics.csv", newline="") as f:
+            first[col] = next(csv.DictReader(f))
+        first[col]["results"] = json.loads((out / "summary.json").read_text())["results"]
+    both, layers, halves = first["both"], first["layers"], first["halves"]
+    assert float(both["entropy"]) == pytest.approx(float(layers["entropy"]), abs=1e-12)
+    assert float(layers["entropy"]) < 0.5       # layers unmixed at the start
+    assert not halves["entropy"]                # halves: no radial entropy
+    assert float(both["axial_mixed_fraction_left"]) == float(halves["axial_mixed_fraction_left"]) == 0.0
+    assert float(both["axial_entropy"]) == float(halves["axial_entropy"]) == 0.0
+    assert both["results"]["rotations_to_axial_mixed_measured"] is None     # far from mixed
+    assert 0 <= both["results"]["final_axial_entropy"] < 0.2
+    assert axial_entropy(np.full(10, 0.5)) == pytest.approx(1.0)

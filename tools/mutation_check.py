@@ -108,6 +108,8 @@ FIRST_TESTS = {
     "ssf_taichi/fill.py": ("tests/test_drum3d_options.py",),
     "ssf_taichi/analysis/packing.py": ("tests/test_drum3d_options.py",),
     "ssf_taichi/analysis/kinematics.py": ("tests/test_drum3d_options.py",),
+    "ssf_taichi/drums.py": ("tests/test_drum3d_options.py",),
+    "ssf_taichi/analysis_run.py": ("tests/test_drum3d_options.py",),
 }
 DEFAULT_TIMEOUT_S = 900
 #: top-level entries of the repository that are not copied
@@ -974,7 +976,15 @@ MUTANTS: tuple[Mutant, ...] = (
       "aligned = c < 0.1",
       "bonds along the drum axis do not count as lattice bonds (a cubic lattice reads two "
       "thirds aligned)"),
-
+    # ---------------------------------------------------------------- two colourings in one run
+    M("drums.both_bits_swapped", "ssf_taichi/drums.py",
+      "tag = ((x[:, 1] > 0) + 2 * layer_tags(x, axis=-1)).astype(np.int32)",
+      "tag = (2 * (x[:, 1] > 0) + layer_tags(x, axis=-1)).astype(np.int32)",
+      "colouring=both: the axial half lands in the layer bit and the layer in the half bit"),
+    M("analysis_run.tag_bit_ignored", "ssf_taichi/analysis_run.py",
+      "return tag if b is None else (tag >> int(b)) & 1",
+      "return tag if b is None else tag & 1",
+      "colouring=both: the radial entropy reads the axial half instead of the layer"),
 )
 
 
