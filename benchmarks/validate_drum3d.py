@@ -198,14 +198,20 @@ def report(a, out: Path):
             m = _metrics(runs[0] / "metrics.csv")
             rot = max(rot, _last(m.get("rotations")) or 0.0)
             rs = dict(rs)
+            # the metrics so far, newer than the results of the last interruption
             for key, col in (("final_entropy", "entropy"), ("final_axial_entropy", "axial_entropy")):
-                rs.setdefault(key, _last(m.get(col)))
-            if m.get("rotations") is not None:
-                for key, col in (("mixing_time_rotations", "entropy"),
-                                 ("rotations_to_axial_mixed_measured", "axial_entropy")):
-                    if m.get(col) is not None and np.isfinite(m[col]).any():
-                        rs.setdefault(key, mixing_time(m["rotations"], m[col]))
-        convective = d_th[0] is None   # curved baffles: no diffusion fit (docs/model.md 4.3)
+                if _last(m.get(col)) is not None:
+                    rs[key] = _last(m[col])
+            r = m.get("rotations")
+            for key, col in (("mixing_time_rotations", "entropy"),
+                             ("rotations_to_axial_mixed_measured", "axial_entropy")):
+                if r is not None and m.get(col) is not None:
+                    ok = np.isfinite(r) & np.isfinite(m[col])
+                    try:
+                        rs[key] = mixing_time(r[ok], m[col][ok]) if ok.any() else rs.get(key)
+                    except ValueError:   # rotations not increasing (rows of a resumed run)
+                        rs[key] = None
+        convective = d_th[0] is None   # curved baffles: no diffusion fit (docs/model.md section 4)
         D = None if convective else rs.get("dispersion_m2_per_rev")
         n = rs.get("rotations_to_axial_mixed_measured" if convective else "rotations_to_axial_mixed")
         by_rot = {} if convective else {

@@ -146,7 +146,7 @@ class RunAnalysis:
         ax = setup.analysis.get("axial")
         if ax and sim.n:
             _c, C = axial_profile(st["x"][:, 1], colours(st["tag"], ax), ax["length"], ax["n_slices"])
-            parts.append(f"tag-1 fraction in the left half {float(np.nanmean(C[: len(C) // 2])):.3f}")
+            parts.append(f"y > 0 colour in the left half {float(np.nanmean(C[: len(C) // 2])):.3f}")
         legend = colorbar = None
         col = setup.color
         if col == "tag":
@@ -236,11 +236,15 @@ class RunAnalysis:
                                                    if D > 0 else None)
             else:
                 res["dispersion_m2_per_rev"] = None
-            sa = w.column("axial_entropy")
-            if np.isfinite(sa).any():   # measured, not extrapolated: the read-out without diffusion
-                res["final_axial_entropy"] = float(sa[np.isfinite(sa)][-1])
-                res["rotations_to_axial_mixed_measured"] = mixing_time(rot, sa, MIXED_ENTROPY)
-                plots.plot_series(w.dir / "plots" / "axial_entropy.png", rot, {"axial slice entropy": sa},
+            # measured, not extrapolated: the read-out without diffusion, from the profiles (kept
+            # over resumes in the checkpoint, unlike a metrics column added later)
+            n_s = np.array([n for n, _c, _C in self.profiles])
+            sa = np.array([axial_entropy(C) for _n, _c, C in self.profiles])
+            ok = np.isfinite(n_s) & np.isfinite(sa)
+            if ok.any() and self.setup.omega:
+                res["final_axial_entropy"] = float(sa[ok][-1])
+                res["rotations_to_axial_mixed_measured"] = mixing_time(n_s[ok], sa[ok], MIXED_ENTROPY)
+                plots.plot_series(w.dir / "plots" / "axial_entropy.png", n_s, {"axial slice entropy": sa},
                                   "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
                                   "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
         for m in self.sim.model.modules:

@@ -113,6 +113,10 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
         still.add_grains(x0)
         x = settle(still.finalize(lo, hi), max_time_s=settle_time_s, cache_dir=cache_dir, log=log, dt=dt,
                    unsafe=unsafe)
+    if file_tag is not None and colouring == "both":
+        raise SSFInputError("colouring = 'both' computes the tags from the positions (bit 0 the axial "
+                            "half, bit 1 the layer); init_file has its own tag column (tags 0 and 1). "
+                            "Allowed: an init_file without tags, or colouring = halves or layers")
     if file_tag is not None:
         tag = file_tag
     elif colouring == "layers":

@@ -124,7 +124,7 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     first = {}
     for col in ("both", "layers", "halves"):
         out = tmp_path / col
-        summ = run_scene("drum3d", {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
+        run_scene("drum3d", {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
                                     "colouring": col, "rpm": 10.0}, duration_s=0.02, out_dir=out,
                          frames=0, movie="none", progress=False, log=lambda s: None)
         with open(out / "metrics.csv", newline="") as f:
@@ -139,3 +139,14 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     assert both["results"]["rotations_to_axial_mixed_measured"] is None     # far from mixed
     assert 0 <= both["results"]["final_axial_entropy"] < 0.2
     assert axial_entropy(np.full(10, 0.5)) == pytest.approx(1.0)
+
+
+def test_colouring_both_refuses_a_file_with_tags(ti_cpu, tmp_path):
+    f = tmp_path / "bed.csv"
+    f.write_text("x,y,z,radius,tag\n0.0,0.0,-0.03,0.00245,1\n0.01,0.01,-0.03,0.00245,0\n")
+    with pytest.raises(SSFInputError, match="colouring = 'both' .* init_file without tags"):
+        _drum3d(colouring="both", init_file=str(f), settle_time=0.0)
+    g = tmp_path / "bed_untagged.csv"
+    g.write_text("x,y,z,radius\n0.0,0.01,-0.03,0.00245\n0.01,-0.01,-0.03,0.00245\n")
+    tag = np.asarray(_drum3d(colouring="both", init_file=str(g), settle_time=0.0).tag)[:2]
+    assert sorted(tag.tolist()) == [0, 3] or sorted(tag.tolist()) == [1, 2]
