@@ -199,7 +199,8 @@ def report(a, out: Path):
             rot = max(rot, _last(m.get("rotations")) or 0.0)
             rs = dict(rs)
             # the metrics so far, newer than the results of the last interruption
-            for key, col in (("final_entropy", "entropy"), ("final_axial_entropy", "axial_entropy")):
+            for key, col in (("final_entropy", "entropy"), ("final_axial_entropy", "axial_entropy"),
+                             ("final_axial_centre_m", "axial_centre_m")):
                 if _last(m.get(col)) is not None:
                     rs[key] = _last(m[col])
             r = m.get("rotations")
@@ -238,7 +239,9 @@ def report(a, out: Path):
             print(f"{'':<30} measured: axial slice entropy {f(rs.get('final_axial_entropy'), '.3f')}, "
                   f"S = 0.9 at {f(n, '.2f')} rotations (thesis {n_th[0]} sim / {n_th[1]} exp); radial "
                   f"entropy {f(rs.get('final_entropy'), '.3f')}, S = 0.9 at "
-                  f"{f(rs.get('mixing_time_rotations'), '.2f')} rotations")
+                  f"{f(rs.get('mixing_time_rotations'), '.2f')} rotations; bed centre "
+                  f"{f(None if rs.get('final_axial_centre_m') is None else rs['final_axial_centre_m'] * 1e3, '+.1f')}"
+                  " mm along the axis (> 0: uphill)")
         if by_rot:   # the thesis' read-out: one profile, one fit (after 5: 3.9e-5 sim / 7.1e-5 exp, no baffles)
             print(f"{'':<30} D from each whole rotation's profile alone: "
                   + ", ".join(f"{k}: {v:.2e}" for k, v in by_rot.items()))

@@ -11,7 +11,7 @@ measures its radial and its axial mixing), then turned.
 Baffles (height 2/3 R by default, geometry particles turning with the drum):
   straight: four plates normal to the mantle along the full length;
   curved (a Decision, docs/model.md section 2.3): four helical strips on the mantle, each
-  turning a quarter turn over the drum length; the thesis inclines this drum by 20 degrees,
+  turning a quarter turn (`baffle_twist`) over the drum length; the thesis inclines this drum by 20 degrees,
   modelled by tilting gravity in the drum frame (incline_deg < 0 means: 20 for curved baffles,
   0 otherwise).
 Rotation of grains (Eq. 3.5-3.7) is on by default for straight baffles, as in the thesis; with
@@ -42,6 +42,9 @@ PARAMS = [
     Param("rpm", 1.0, "rpm", "rotation speed (thesis 0.5-2)", lo=-200.0, hi=200.0),
     Param("baffles", "none", "-", "drum internals", choices=("none", "straight", "curved")),
     Param("baffle_height", 0.0, "m", "radial baffle height; 0 = 2/3 R", lo=0.0, hi=1.5),
+    Param("baffle_twist", 0.25, "turns", "curved baffles: turns of each helical strip over the drum "
+          "length (a Decision; the thesis gives no pitch); > 0 carries the bed towards +y, the upper "
+          "end, when the drum turns at rpm > 0", lo=0.05, hi=4.0),
     Param("incline_deg", -1.0, "deg", "drum axis inclination; < 0 = 20 for curved, else 0", lo=-1.0, hi=45.0),
     Param("rotation", "auto", "-", "integrate grain spins (auto: on for straight baffles)",
           choices=("auto", "on", "off")),
@@ -82,7 +85,8 @@ def build(p, ctx):
                              incline_deg=inc, colouring=p["colouring"], seed=ctx.seed,
                              settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None,
-                             end_plate_mu=mu_end, fill_pattern=p["fill_pattern"])
+                             end_plate_mu=mu_end, fill_pattern=p["fill_pattern"],
+                             baffle_twist=2 * math.pi * p["baffle_twist"])
     b.info["title"] = f"drum3d {p['baffles']} baffles"
     model = b.finalize(lo, hi)
     n = model.n_grains
@@ -116,6 +120,7 @@ def build(p, ctx):
                  tag_names=TAG_NAMES.get(p["colouring"]),
                  parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
                                 "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
+                                "baffle_twist_rad": 2 * math.pi * p["baffle_twist"] if p["baffles"] == "curved" else 0.0,
                                 "incline_rad": math.radians(inc), "n_particles": n,
                                 "rotation": rot, "end_plate_mu": mat.mu_pw if mu_end is None else mu_end,
                                 "fill_pattern": p["fill_pattern"]})

@@ -95,6 +95,9 @@ class RunAnalysis:
             # entropy of the slice profile (Eq. 3.11): measured axial mixing, where diffusion
             # (Eq. 3.10) does not describe it (curved baffles mix by convection)
             row["axial_entropy"] = float(axial_entropy(C))
+            # where the bed lies along the axis (m from the middle; > 0 towards +y): an inclined
+            # drum drifts downhill, curved baffles carry it back
+            row["axial_centre_m"] = float(np.mean(st["x"][:, 1]))
         for m in sim.model.modules:
             row.update(m.metrics(sim))
         self.writer.metric(row)
@@ -247,6 +250,9 @@ class RunAnalysis:
                 plots.plot_series(w.dir / "plots" / "axial_entropy.png", n_s, {"axial slice entropy": sa},
                                   "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
                                   "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
+            ac = w.column("axial_centre_m")
+            if np.isfinite(ac).any():
+                res["final_axial_centre_m"] = float(ac[np.isfinite(ac)][-1])
         for m in self.sim.model.modules:
             res[m.name] = m.summary(self.sim)
             if hasattr(m, "plots"):

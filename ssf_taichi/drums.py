@@ -72,14 +72,15 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
                settle_time_s: float = 1.0, cache_dir=None, log=print, dt=None,
                init_file: str | None = None, unsafe: bool = False, initial: dict | None = None,
                baffle_spacing: float = 0.5, end_plate_mu: float | None = None,
-               fill_pattern: str = "lattice"):
+               fill_pattern: str = "lattice", baffle_twist: float = math.pi / 2):
     """Builder of a settled, coloured drum (see module docstring); `init_file` (CSV/NPZ with
     positions in the drum frame) or `initial` (dict x[, v] from our own run, e.g.
     settle.premix) replaces the fill-and-settle procedure; `baffle_spacing`: distance of
     neighbouring baffle particles in grain diameters (baffles.py). 3D only: `end_plate_mu`,
     the end plates' Coulomb coefficient (None: mu_pw), while the bed settles and while it
     turns; `fill_pattern`, where the grains fall from: 'lattice' (fill.cubic_in_cylinder) or
-    'random' (fill.random_in_cylinder); ignored with `init_file` or `initial`."""
+    'random' (fill.random_in_cylinder); ignored with `init_file` or `initial`; `baffle_twist`
+    (rad), the angle each curved baffle turns over the drum length (baffles.curved_3d)."""
     if fill_pattern not in ("lattice", "random"):
         raise SSFInputError(f"fill_pattern must be one of lattice, random; got {fill_pattern!r}")
     R = D / 2
@@ -91,7 +92,8 @@ def drum_model(dim: int, material, D: float, n: int, omega: float, baffle: str =
     elif baffle == "straight":
         geom = baffles.straight_3d(R, L, n_baffles, baffle_height, d, baffle_spacing)
     elif baffle == "curved":
-        geom = baffles.curved_3d(R, L, n_baffles, baffle_height, d, spacing=baffle_spacing)
+        geom = baffles.curved_3d(R, L, n_baffles, baffle_height, d, twist=baffle_twist,
+                                 spacing=baffle_spacing)
     else:
         geom = np.zeros((0, 3))
     gr = np.full(len(geom), 0.5 * d)

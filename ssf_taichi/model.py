@@ -74,6 +74,28 @@ class Model:
         return None
 
 
+def geometry_per_cell(model: Model, h: float, n_poses: int = 16) -> int:
+    """The most geometry particles in one grid cell of edge h (m): counted at `n_poses` poses
+    over one turn of the fastest rotation (one pose if nothing turns) and for the 2^dim grids
+    shifted by half a cell, since the geometry turns through the fixed grid. A helix or a sheet
+    at an angle to the grid packs more particles into a cell than one along its axes."""
+    if not model.n_geometry:
+        return 0
+    om = max((abs(getattr(m, "omega", 0.0)) for m in model.motions), default=0.0)
+    times = [0.0] if om == 0 else [2 * np.pi * k / (n_poses * om) for k in range(n_poses)]
+    d = model.geom_ref.shape[1]
+    shifts = np.array(np.meshgrid(*[(0.0, 0.5)] * d, indexing="ij")).reshape(d, -1).T
+    best = 0
+    for t in times:
+        p = model.geometry_positions(t) / h
+        for s in shifts:
+            idx = np.floor(p + s).astype(np.int64)
+            idx -= idx.min(axis=0)
+            key = np.ravel_multi_index(idx.T, tuple(idx.max(axis=0) + 1))
+            best = max(best, int(np.bincount(key).max()))
+    return best
+
+
 class ModelBuilder:
     def __init__(self, dim: int, material: Material, gravity: float = GRAVITY):
         if dim not in (2, 3):
@@ -199,10 +221,14 @@ class ModelBuilder:
         put("hi", tuple(float(c) + margin for c in np.asarray(hi, float)))
         put("cell_size", h)
         if cell_capacity is None:
-            # spheres of diameter >= 2 r_min in a cube of edge h, plus densely packed geometry
+            # spheres of diameter >= 2 r_min in a cube of edge h, twice; a cell the geometry
+            # cuts holds its geometry particles (counted over a turn) and half the grains
             rmin = min(model.radius.min(initial=rmax), model.geom_radius.min(initial=rmax))
             per_axis = int(np.floor(h / (2 * rmin * 0.8))) + 1
             cell_capacity = max(8, 2 * per_axis ** d)
+            geo = geometry_per_cell(model, h)
+            if geo:
+                cell_capacity = max(cell_capacity, per_axis ** d + int(np.ceil(1.25 * geo)))
         put("cell_capacity", int(cell_capacity))
         if self.info.get("settled"):
             # grains from our own settling run carry the overlaps of a loaded bed (a grain resting

@@ -196,7 +196,9 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
     continue the run in `out` from its checkpoint (a run killed or interrupted earlier).
     `deadline` (time.time() seconds): the sweep's wall-time limit; a run that would start after
     it is not started (status 'not started', its folder untouched), one under way stops there
-    with a checkpoint (run_scene's max_wall_s; status 'interrupted')."""
+    with a checkpoint (run_scene's max_wall_s; status 'interrupted'). A folder that already
+    holds this run without `resume` is dask's retry after the worker died: it goes on from the
+    folder's checkpoint (status 'running' or 'interrupted'), else starts afresh over it."""
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     # one CPU thread per run, passed to the run (not set in os.environ: a sweep run in-process
     # must not leave the caller's later Taichi runtimes with one thread)
@@ -210,6 +212,15 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit "
                             "(--max-hours) was reached before this run started; the same command starts it")
             kw["max_wall_s"] = min(left, 1e9)
+        retry = None
+        if not resume and (out / "summary.json").is_file():
+            # dask runs a task again when the worker running it died (killed, out of memory):
+            # the sweep set stale folders aside before submitting, so this is its own try of
+            # the run; go on from that try's checkpoint, or start afresh over it
+            if (out / "checkpoint.npz").is_file() and row_from_folder(out)["status"] in ("running", "interrupted"):
+                resume = retry = True
+            else:
+                kw["overwrite"] = retry = True
         out.mkdir(parents=True, exist_ok=True)
         saved = sys.argv
         # summary.json's `command`: the equivalent single run, re-runnable as written
@@ -222,6 +233,9 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 logf.flush()
             try:
                 from .run import run_scene
+                if retry:
+                    log("this run's worker stopped before the run ended; "
+                        + ("going on from its checkpoint" if resume else "starting it afresh"))
                 if resume:
                     log(f"resuming from {out / 'checkpoint.npz'}")
                     run_scene(scene, params, rotations=rotations, duration_s=duration_s, out_dir=out,

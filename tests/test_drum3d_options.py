@@ -14,6 +14,10 @@
   a run reads the same radial entropy as `layers` and the same axial profile as `halves` from
   the same bed, plus the measured axial slice entropy (0 for unmixed halves, ~1 for a bed whose
   halves are mixed) and when it reached 0.9.
+- `baffle_twist`: every curved-baffle particle lies on one of four helices theta(y) =
+  pi/2 + k pi/2 + 2 pi twist (y / L + 1/2), for the default quarter turn and for a half turn;
+  a half turn packs up to 18 baffle particles into a grid cell (16 for the grains alone were
+  the capacity before), and the bed settles among them without a grid-cell overflow.
 """
 import numpy as np
 import pytest
@@ -139,6 +143,9 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     assert both["results"]["rotations_to_axial_mixed_measured"] is None     # far from mixed
     assert 0 <= both["results"]["final_axial_entropy"] < 0.2
     assert axial_entropy(np.full(10, 0.5)) == pytest.approx(1.0)
+    # the bed's axial centre: the mean axial position of the grains (at rest, from the model)
+    assert float(both["axial_centre_m"]) == pytest.approx(float(np.mean(x[:, 1])), abs=2e-4)
+    assert both["results"]["final_axial_centre_m"] == pytest.approx(float(np.mean(x[:, 1])), abs=2e-4)
 
 
 def test_colouring_both_refuses_a_file_with_tags(ti_cpu, tmp_path):
@@ -150,3 +157,20 @@ def test_colouring_both_refuses_a_file_with_tags(ti_cpu, tmp_path):
     g.write_text("x,y,z,radius\n0.0,0.01,-0.03,0.00245\n0.01,-0.01,-0.03,0.00245\n")
     tag = np.asarray(_drum3d(colouring="both", init_file=str(g), settle_time=0.0).tag)[:2]
     assert sorted(tag.tolist()) == [0, 3] or sorted(tag.tolist()) == [1, 2]
+
+
+@pytest.mark.parametrize("twist", [None, 0.5])
+def test_baffle_twist_sets_the_helices(ti_cpu, twist):
+    L = 0.05
+    over = {} if twist is None else {"baffle_twist": twist}
+    g = _drum3d(baffles="curved", settle_time=0.0, **over).geom_ref
+    th = np.arctan2(g[:, 2], g[:, 0]) - 2 * np.pi * (twist or 0.25) * (g[:, 1] / L + 0.5) - np.pi / 2
+    off = np.angle(np.exp(4j * th))        # 0 on one of the four helices
+    assert len(g) > 100 and np.abs(off).max() < 1e-6
+
+
+def test_half_turn_baffles_fit_the_grid(ti_cpu):
+    from ssf_taichi.model import geometry_per_cell
+    m = _drum3d(baffles="curved", baffle_twist=0.5, diameter=0.15, length=0.1, n_particles=3000,
+                settle_time=0.01)     # 480 steps: the guards check the grid at step 200 and 400
+    assert geometry_per_cell(m, m.cell_size) > 16 and m.cell_capacity > geometry_per_cell(m, m.cell_size)

@@ -11,6 +11,9 @@
 - Guards: NaN, a particle leaving the box, grid-cell overflow raise SimulationError naming the
   particle (or cell); grains exactly on the domain-box faces are accepted consistently by
   `ModelBuilder.finalize` and the grid.
+- Cell capacity: `model.geometry_per_cell` counts a line of geometry particles 0.5 d apart
+  along a grid axis as 3 per cell of edge 1.15 d, and the same line turning as 4 (its pose
+  at 45 degrees); the default capacity of `finalize` covers that count.
 """
 import numpy as np
 import pytest
@@ -317,3 +320,19 @@ def test_cell_overflow_is_reported():
     sim = Simulation(model, overlap_limit=1e9)
     with pytest.raises(SimulationError, match="capacity 4"):
         sim.check()
+
+
+def test_geometry_per_cell_counts_the_turning_pose():
+    from ssf_taichi.model import geometry_per_cell
+    from ssf_taichi.walls import Rotation
+    d = WHEAT.d_p
+    line = np.stack([np.arange(-20, 21) * 0.5 * d, np.zeros(41)], 1)
+    got = {}
+    for om in (0.0, 1.0):
+        b = ModelBuilder(2, WHEAT)
+        b.add_geometry(line, radius=0.5 * d, motion=b.add_motion(Rotation(center=(0.0, 0.0), omega=om)))
+        m = b.finalize((-12 * d, -12 * d), (12 * d, 12 * d), check_overlap=False)
+        assert m.cell_size == pytest.approx(1.15 * d)
+        got[om] = geometry_per_cell(m, m.cell_size)
+        assert m.cell_capacity >= 2 ** 2 + 1.25 * got[om]
+    assert got == {0.0: 3, 1.0: 4}

@@ -573,6 +573,39 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
     assert "resuming from" in (run / "log.txt").read_text()
 
 
+def test_a_retried_sweep_run_goes_on_from_its_checkpoint(tmp_path, ssf_cache, monkeypatch):
+    """dask runs a task again on another worker when the worker running it dies (killed, out
+    of memory), with the arguments it was submitted with: the retry finds the sweep's own try
+    in the run folder and goes on from its checkpoint (the same metrics as an uninterrupted
+    run), or, without a checkpoint, starts afresh over it; it is not refused as 'a previous
+    run'."""
+    import shutil
+
+    from ssf_taichi.sweep import run_one
+    monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
+    seen = {"n": 0}
+
+    def stop(row):
+        seen["n"] += 1
+        if seen["n"] == 30:
+            raise KeyboardInterrupt
+        return False
+    ref = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
+    tried = tmp_path / "tried"
+    first = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tried, extra=dict(checkpoint_every_s=1e-9, stop_when=stop))
+    assert first["status"] == "interrupted" and ref["status"] == "completed"
+    bare = tmp_path / "bare"
+    shutil.copytree(tried, bare)
+    (bare / "checkpoint.npz").unlink()
+    for folder, resumed in ((tried, 1), (bare, 0)):
+        again = run_one(PROBE, {"k": "1"}, 0, None, 0.002, folder)     # resume=False, as submitted
+        assert again["status"] == "completed", again
+        s = json.loads((folder / "summary.json").read_text())
+        assert len(s.get("resumed") or []) == resumed
+        assert (folder / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
+        assert "worker stopped before the run ended" in (folder / "log.txt").read_text()
+
+
 PROBE = str(REPO / "tests" / "data" / "sweep_probe_scene.py")
 
 
