@@ -31,6 +31,13 @@ reference, so one rotation per variant shows an effect:
 
     python benchmarks/validate_drum3d.py --cases none --variant frictionless_end_plates --rotations 1 --workers 1 --threads 2
 
+Studies of the curved baffles, whose bed slides downhill at the thesis' 20 degrees with the
+quarter-turn helices (README chapter 3; benchmarks/drum3d_curved_transport.py on a half-size
+drum): `half_turn_10deg` (helices of half a turn, axis inclined 10 degrees: the half-size bed
+stays even) and `one_turn` (one turn, 20 degrees: the slide slows).
+
+    python benchmarks/validate_drum3d.py --cases curved --variant half_turn_10deg --rotations 3 --workers 1 --threads 2
+
 With `frictionless_end_plates` the bed also settles against frictionless plates. `--packing
 FILE ...` prints the order of stored beds (a run's checkpoint.npz or a settled bed from the
 cache, ~/.cache/ssf_taichi/beds): coordination, share of bonds along or across the drum axis
@@ -57,6 +64,9 @@ VARIANTS = {
     "frictionless_end_plates": {"end_plate_friction": "0"},
     "random_fill": {"fill_pattern": "random"},
     "spin_on": {"rotation": "on"},
+    # curved baffles: the pitch and inclination that keep the half-size bed even (README ch. 3)
+    "half_turn_10deg": {"baffle_twist": "0.5", "incline_deg": "10"},
+    "one_turn": {"baffle_twist": "1"},
 }
 
 
