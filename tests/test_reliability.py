@@ -535,6 +535,19 @@ def test_extend_continues_a_finished_run_as_if_it_had_been_longer(tmp_path, ssf_
     assert (out / "movie.gif").stat().st_size > 0
 
 
+def _interrupt_at(n):
+    """A stop rule (run_scene's stop_when) that raises KeyboardInterrupt at its n-th sample, and
+    the dict counting the samples."""
+    seen = {"n": 0}
+
+    def stop(row):
+        seen["n"] += 1
+        if seen["n"] == n:
+            raise KeyboardInterrupt
+        return False
+    return stop, seen
+
+
 def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_cache, monkeypatch):
     """A sweep run stopped part-way (here a KeyboardInterrupt from its stop rule after 40
     samples, checkpoints at every sample) is continued by the next `run_sweep` from its
@@ -544,13 +557,7 @@ def test_sweep_continues_an_interrupted_run_from_its_checkpoint(tmp_path, ssf_ca
     from ssf_taichi.sweep import run_one, run_sweep
     monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
     scene = str(REPO / "tests" / "data" / "sweep_probe_scene.py")
-    seen = {"n": 0}
-
-    def stop(row):
-        seen["n"] += 1
-        if seen["n"] == 40:
-            raise KeyboardInterrupt
-        return False
+    stop, seen = _interrupt_at(40)
     threads_env = os.environ.get("TI_CPU_MAX_NUM_THREADS")
     ref = run_one(scene, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
     assert ref["status"] == "completed"
@@ -583,13 +590,7 @@ def test_a_retried_sweep_run_goes_on_from_its_checkpoint(tmp_path, ssf_cache, mo
 
     from ssf_taichi.sweep import run_one
     monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
-    seen = {"n": 0}
-
-    def stop(row):
-        seen["n"] += 1
-        if seen["n"] == 30:
-            raise KeyboardInterrupt
-        return False
+    stop, _seen = _interrupt_at(30)
     ref = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
     tried = tmp_path / "tried"
     first = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tried, extra=dict(checkpoint_every_s=1e-9, stop_when=stop))
