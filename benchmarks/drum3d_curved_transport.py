@@ -44,8 +44,8 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=3000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="further drum3d parameters")
-    ap.add_argument("--out", default=None, help="keep the run folders here (metrics.csv: the bed's "
-                    "axial centre over time, column axial_centre_m); default: a temporary folder")
+    ap.add_argument("--out", default=None, help="keep the run folders here, a new folder (metrics.csv: "
+                    "the bed's axial centre over time, column axial_centre_m); default: a temporary folder")
     a = ap.parse_args(argv)
     import numpy as np
 

@@ -68,6 +68,8 @@ VARIANTS = {
     "half_turn_10deg": {"baffle_twist": "0.5", "incline_deg": "10"},
     "one_turn": {"baffle_twist": "1"},
 }
+#: variants that belong to some cases only (a curved-baffle pitch means nothing without them)
+VARIANT_CASES = {"half_turn_10deg": ("curved",), "one_turn": ("curved",)}
 
 
 def _folder(name: str, variant: str | None) -> str:
@@ -238,6 +240,7 @@ def report(a, out: Path):
                    mixing_rotations=rs.get("mixing_time_rotations"),
                    axial_entropy=rs.get("final_axial_entropy"),
                    axial_mixing_rotations_measured=rs.get("rotations_to_axial_mixed_measured"),
+                   axial_centre_m=rs.get("final_axial_centre_m"),
                    run_h=(s.get("total_time_s") or s.get("checkpoint", {}).get("wall_time_s") or 0) / 3600)
         rows.append(row)
         def f(v, spec):
@@ -277,7 +280,8 @@ def main(argv=None):
                     help="CPU threads per run (default 1: --workers runs share the cores); "
                          "--workers 1 --threads 2 runs one case on both cores with the partitioned kernel")
     ap.add_argument("--variant", choices=list(VARIANTS), default=None,
-                    help="run the cases with one change (a study of the no-baffle D; module docstring)")
+                    help="run the cases with one change (studies of the no-baffle D and of the curved "
+                         "baffles' pitch; module docstring)")
     ap.add_argument("--out", default="outputs/validate_drum3d")
     ap.add_argument("--report", action="store_true")
     ap.add_argument("--packing", nargs="+", metavar="FILE", help="print the packing order of stored beds")
@@ -292,6 +296,9 @@ def main(argv=None):
         return
     if a.threads < 1:
         ap.error(f"--threads must be >= 1; got {a.threads}")
+    only = VARIANT_CASES.get(a.variant)
+    if only and set(a.cases) - set(only):
+        ap.error(f"--variant {a.variant} applies to --cases {' '.join(only)} only; got --cases {' '.join(a.cases)}")
     out = Path(a.out)
     t0 = time.perf_counter()
     if not a.report:

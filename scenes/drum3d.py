@@ -43,7 +43,7 @@ PARAMS = [
     Param("baffles", "none", "-", "drum internals", choices=("none", "straight", "curved")),
     Param("baffle_height", 0.0, "m", "radial baffle height; 0 = 2/3 R", lo=0.0, hi=1.5),
     Param("baffle_twist", 0.25, "turns", "curved baffles: turns of each helical strip over the drum "
-          "length (a Decision; the thesis gives no pitch); > 0 carries the bed towards +y, the upper "
+          "length (a Decision; the thesis gives no pitch); they carry the bed towards +y, the upper "
           "end, when the drum turns at rpm > 0", lo=0.05, hi=4.0),
     Param("incline_deg", -1.0, "deg", "drum axis inclination; < 0 = 20 for curved, else 0", lo=-1.0, hi=45.0),
     Param("rotation", "auto", "-", "integrate grain spins (auto: on for straight baffles)",

@@ -79,8 +79,8 @@ def geometry_per_cell(model: Model, h: float, n_poses: int = 16) -> int:
     over one turn of the fastest rotation (one pose if nothing turns) and for the 2^dim grids
     shifted by half a cell, since the geometry turns through the fixed grid. A helix or a sheet
     at an angle to the grid packs more particles into a cell than one along its axes."""
-    if not model.n_geometry:
-        return 0
+    if not model.n_geometry or not np.isfinite(model.geom_ref).all():
+        return 0        # no geometry, or a bad one that the validation names
     om = max((abs(getattr(m, "omega", 0.0)) for m in model.motions), default=0.0)
     times = [0.0] if om == 0 else [2 * np.pi * k / (n_poses * om) for k in range(n_poses)]
     d = model.geom_ref.shape[1]

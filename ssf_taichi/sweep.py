@@ -30,7 +30,9 @@ Contract
       (`run_scene(resume=True, extend=True)`), one that is longer than asked counts as finished
       (extending never shortens a run), and so does one that its stop rule (`stop_when`) ended
       before the asked length, whatever length it was planned for. A failing
-      run does not stop the others: its row says `failed` with the error. `max_hours` (or an
+      run does not stop the others: its row says `failed` with the error. A run whose worker
+      process dies is run again by dask; the retry finds its own try in the folder and reads it
+      back, goes on from its checkpoint or starts afresh (`run_one`). `max_hours` (or an
       absolute `deadline`, time.time() seconds, which `run_sweeps(max_hours=...)` shares between
       sweeps): a wall-time limit for the sweep, e.g. a batch job's; runs under way then stop with
       a checkpoint (status 'interrupted'), runs not started by then are left (status 'not
@@ -189,6 +191,25 @@ def _command(scene, params, seed, rotations, duration_s, out, frames, precision)
     return cmd
 
 
+def _retry(out: Path, command: list) -> str | None:
+    """What a run asked for in `out` finds there: None (nothing, or another run's folder, which
+    run_scene then refuses) or, where the folder holds this very run (the same command line),
+    dask's retry of a task whose worker died (killed, out of memory; the sweep set stale folders
+    aside before submitting): 'completed' (the worker died after the run), 'resume' (a
+    checkpoint of a run under way) or 'afresh' (no checkpoint: start over its outputs)."""
+    try:
+        s = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if s.get("command") != " ".join(shlex.quote(a) for a in command):
+        return None
+    if s.get("status") == "completed":
+        return "completed"
+    if (out / "checkpoint.npz").is_file() and s.get("status") in ("running", "interrupted"):
+        return "resume"
+    return "afresh"
+
+
 def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision="f64", extra=None,
             resume=False, deadline=None) -> dict:
     """One run of the sweep (executed on a dask worker); never raises for a failed run. `extra`:
@@ -197,8 +218,9 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
     `deadline` (time.time() seconds): the sweep's wall-time limit; a run that would start after
     it is not started (status 'not started', its folder untouched), one under way stops there
     with a checkpoint (run_scene's max_wall_s; status 'interrupted'). A folder that already
-    holds this run without `resume` is dask's retry after the worker died: it goes on from the
-    folder's checkpoint (status 'running' or 'interrupted'), else starts afresh over it."""
+    holds this very run (the same command line) without `resume` is dask's retry after the
+    worker died (`_retry`): a completed run is read back, one under way goes on from its
+    checkpoint, one without a checkpoint starts afresh."""
     os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "0")
     # one CPU thread per run, passed to the run (not set in os.environ: a sweep run in-process
     # must not leave the caller's later Taichi runtimes with one thread)
@@ -212,15 +234,14 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit "
                             "(--max-hours) was reached before this run started; the same command starts it")
             kw["max_wall_s"] = min(left, 1e9)
-        retry = None
-        if not resume and (out / "summary.json").is_file():
-            # dask runs a task again when the worker running it died (killed, out of memory):
-            # the sweep set stale folders aside before submitting, so this is its own try of
-            # the run; go on from that try's checkpoint, or start afresh over it
-            if (out / "checkpoint.npz").is_file() and row_from_folder(out)["status"] in ("running", "interrupted"):
-                resume = retry = True
-            else:
-                kw["overwrite"] = retry = True
+        retry = _retry(out, _command(scene, params, seed, rotations, duration_s, out, frames, precision)) \
+            if not resume else None
+        if retry == "completed":
+            return row_from_folder(out)
+        if retry == "resume":
+            resume = True
+        elif retry == "afresh":
+            kw["overwrite"] = True
         out.mkdir(parents=True, exist_ok=True)
         saved = sys.argv
         # summary.json's `command`: the equivalent single run, re-runnable as written

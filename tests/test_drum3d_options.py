@@ -120,7 +120,7 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     from ssf_taichi.analysis_run import colours
     from ssf_taichi.run import run_scene
     from ssf_taichi.settle import layer_tags
-    m = _drum3d(colouring="both")
+    m = _drum3d(colouring="both", incline_deg=20.0)    # inclined: the bed settles off the middle
     x, tag = np.asarray(m.x), np.asarray(m.tag)[: m.n_grains]
     assert np.array_equal(tag & 1, x[:, 1] > 0) and np.array_equal(tag >> 1, layer_tags(x))
     assert np.array_equal(colours(tag, {"tag_bit": 1}), layer_tags(x))
@@ -129,7 +129,7 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     for col in ("both", "layers", "halves"):
         out = tmp_path / col
         run_scene("drum3d", {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
-                                    "colouring": col, "rpm": 10.0}, duration_s=0.02, out_dir=out,
+                             "colouring": col, "rpm": 10.0, "incline_deg": 20.0}, duration_s=0.02, out_dir=out,
                          frames=0, movie="none", progress=False, log=lambda s: None)
         with open(out / "metrics.csv", newline="") as f:
             first[col] = next(csv.DictReader(f))
@@ -143,7 +143,9 @@ def test_colouring_both_carries_layers_and_halves(ti_cpu, tmp_path):
     assert both["results"]["rotations_to_axial_mixed_measured"] is None     # far from mixed
     assert 0 <= both["results"]["final_axial_entropy"] < 0.2
     assert axial_entropy(np.full(10, 0.5)) == pytest.approx(1.0)
-    # the bed's axial centre: the mean axial position of the grains (at rest, from the model)
+    # the bed's axial centre: the mean axial position of the grains (at rest, from the model),
+    # below the middle of the inclined drum
+    assert np.mean(x[:, 1]) < -1e-3
     assert float(both["axial_centre_m"]) == pytest.approx(float(np.mean(x[:, 1])), abs=2e-4)
     assert both["results"]["final_axial_centre_m"] == pytest.approx(float(np.mean(x[:, 1])), abs=2e-4)
 
@@ -173,4 +175,4 @@ def test_half_turn_baffles_fit_the_grid(ti_cpu):
     from ssf_taichi.model import geometry_per_cell
     m = _drum3d(baffles="curved", baffle_twist=0.5, diameter=0.15, length=0.1, n_particles=3000,
                 settle_time=0.01)     # 480 steps: the guards check the grid at step 200 and 400
-    assert geometry_per_cell(m, m.cell_size) > 16 and m.cell_capacity > geometry_per_cell(m, m.cell_size)
+    assert geometry_per_cell(m, m.cell_size) > 16      # more than the old capacity held

@@ -584,19 +584,17 @@ def test_a_retried_sweep_run_goes_on_from_its_checkpoint(tmp_path, ssf_cache, mo
     """dask runs a task again on another worker when the worker running it dies (killed, out
     of memory), with the arguments it was submitted with: the retry finds the sweep's own try
     in the run folder and goes on from its checkpoint (the same metrics as an uninterrupted
-    run), or, without a checkpoint, starts afresh over it; it is not refused as 'a previous
-    run'."""
-    import shutil
-
+    run), or, without a checkpoint, starts afresh over it, or reads a finished one back; it is
+    not refused as 'a previous run'. A folder of another run (another seed) still is."""
     from ssf_taichi.sweep import run_one
     monkeypatch.setenv("SSF_CACHE", str(ssf_cache))
-    stop, _seen = _interrupt_at(30)
     ref = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tmp_path / "ref", extra=dict(checkpoint_every_s=1e9))
-    tried = tmp_path / "tried"
-    first = run_one(PROBE, {"k": "1"}, 0, None, 0.002, tried, extra=dict(checkpoint_every_s=1e-9, stop_when=stop))
-    assert first["status"] == "interrupted" and ref["status"] == "completed"
-    bare = tmp_path / "bare"
-    shutil.copytree(tried, bare)
+    assert ref["status"] == "completed"
+    tried, bare, other = tmp_path / "tried", tmp_path / "bare", tmp_path / "other"
+    for folder in (tried, bare, other):      # a first try of the run in each, stopped part-way
+        first = run_one(PROBE, {"k": "1"}, 0, None, 0.002, folder,
+                        extra=dict(checkpoint_every_s=1e-9, stop_when=_interrupt_at(30)[0]))
+        assert first["status"] == "interrupted"
     (bare / "checkpoint.npz").unlink()
     for folder, resumed in ((tried, 1), (bare, 0)):
         again = run_one(PROBE, {"k": "1"}, 0, None, 0.002, folder)     # resume=False, as submitted
@@ -605,6 +603,15 @@ def test_a_retried_sweep_run_goes_on_from_its_checkpoint(tmp_path, ssf_cache, mo
         assert len(s.get("resumed") or []) == resumed
         assert (folder / "metrics.csv").read_text() == (tmp_path / "ref" / "metrics.csv").read_text()
         assert "worker stopped before the run ended" in (folder / "log.txt").read_text()
+    # a retry after the run had finished reads it back; another run's folder stays refused
+    # (here: the same folder asked for with another seed), its checkpoint untouched
+    before = {f: (tried / f).read_bytes() for f in ("summary.json", "metrics.csv", "log.txt")}
+    assert run_one(PROBE, {"k": "1"}, 0, None, 0.002, tried)["status"] == "completed"
+    assert {f: (tried / f).read_bytes() for f in before} == before      # not run again
+    kept = (other / "checkpoint.npz").read_bytes()
+    row = run_one(PROBE, {"k": "1"}, 1, None, 0.002, other)
+    assert "holds a previous run" in row["error"]
+    assert (other / "checkpoint.npz").read_bytes() == kept
 
 
 PROBE = str(REPO / "tests" / "data" / "sweep_probe_scene.py")

@@ -1002,9 +1002,13 @@ MUTANTS: tuple[Mutant, ...] = (
       "times = [0.0]",
       "the geometry's cell count is taken at t = 0 only, not over the turn"),
     M("sweep.retry_starts_afresh", "ssf_taichi/sweep.py",
-      "                resume = retry = True",
-      "                kw[\"overwrite\"] = retry = True",
+      'return "resume"',
+      'return "afresh"',
       "a sweep run retried after its worker died starts afresh instead of going on from its checkpoint"),
+    M("sweep.retry_ignores_the_command", "ssf_taichi/sweep.py",
+      'if s.get("command") != " ".join(shlex.quote(a) for a in command):',
+      'if False:',
+      "a retry takes over the folder of another run (another seed) instead of leaving it refused"),
 )
 
 
