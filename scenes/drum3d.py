@@ -79,6 +79,7 @@ def build(p, ctx):
     n = p["n_particles"] or n_from_fill(D, L, p["fill"], mat.d_p)
     omega = p["rpm"] * 2 * math.pi / 60
     bh = p["baffle_height"] or 2 * R / 3
+    twist = 2 * math.pi * p["baffle_twist"]      # rad
     inc = p["incline_deg"] if p["incline_deg"] >= 0 else (20.0 if p["baffles"] == "curved" else 0.0)
     mu_end = p["end_plate_friction"] if p["end_plate_friction"] >= 0 else None   # None: mu_pw
     b, (lo, hi) = drum_model(3, mat, D, n, omega, baffle=p["baffles"], baffle_height=bh, L=L,
@@ -86,7 +87,7 @@ def build(p, ctx):
                              settle_time_s=p["settle_time"], log=ctx.log, dt=ctx.dt, unsafe=ctx.unsafe,
                              init_file=p["init_file"] or None,
                              end_plate_mu=mu_end, fill_pattern=p["fill_pattern"],
-                             baffle_twist=2 * math.pi * p["baffle_twist"])
+                             baffle_twist=twist)
     b.info["title"] = f"drum3d {p['baffles']} baffles"
     model = b.finalize(lo, hi)
     n = model.n_grains
@@ -120,7 +121,7 @@ def build(p, ctx):
                  tag_names=TAG_NAMES.get(p["colouring"]),
                  parameters_si={"diameter_m": D, "length_m": L, "omega_rad_s": omega,
                                 "baffle_height_m": bh if p["baffles"] != "none" else 0.0,
-                                "baffle_twist_rad": 2 * math.pi * p["baffle_twist"] if p["baffles"] == "curved" else 0.0,
+                                "baffle_twist_rad": twist if p["baffles"] == "curved" else 0.0,
                                 "incline_rad": math.radians(inc), "n_particles": n,
                                 "rotation": rot, "end_plate_mu": mat.mu_pw if mu_end is None else mu_end,
                                 "fill_pattern": p["fill_pattern"]})

@@ -191,7 +191,7 @@ def _command(scene, params, seed, rotations, duration_s, out, frames, precision)
     return cmd
 
 
-def _retry(out: Path, command: list) -> str | None:
+def _retry(out: Path, command: str) -> str | None:
     """What a run asked for in `out` finds there: None (nothing, or another run's folder, which
     run_scene then refuses) or, where the folder holds this very run (the same command line),
     dask's retry of a task whose worker died (killed, out of memory; the sweep set stale folders
@@ -201,7 +201,7 @@ def _retry(out: Path, command: list) -> str | None:
         s = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError):
         return None
-    if s.get("command") != " ".join(shlex.quote(a) for a in command):
+    if s.get("command") != command:
         return None
     if s.get("status") == "completed":
         return "completed"
@@ -234,8 +234,10 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
                 return dict(status=NOT_STARTED, results={}, error="the sweep's wall-time limit "
                             "(--max-hours) was reached before this run started; the same command starts it")
             kw["max_wall_s"] = min(left, 1e9)
-        retry = _retry(out, _command(scene, params, seed, rotations, duration_s, out, frames, precision)) \
-            if not resume else None
+        # summary.json's `command`: the equivalent single run, re-runnable as written
+        argv = [shlex.quote(a) for a in _command(scene, params, seed, rotations, duration_s, out,
+                                                 frames, precision)]
+        retry = None if resume else _retry(out, " ".join(argv))
         if retry == "completed":
             return row_from_folder(out)
         if retry == "resume":
@@ -243,10 +245,7 @@ def run_one(scene, params, seed, rotations, duration_s, out, frames=0, precision
         elif retry == "afresh":
             kw["overwrite"] = True
         out.mkdir(parents=True, exist_ok=True)
-        saved = sys.argv
-        # summary.json's `command`: the equivalent single run, re-runnable as written
-        sys.argv = [shlex.quote(a) for a in _command(scene, params, seed, rotations, duration_s, out,
-                                                     frames, precision)]
+        saved, sys.argv = sys.argv, argv
         err = None
         with open(out / "log.txt", "a") as logf:
             def log(s):

@@ -1006,7 +1006,7 @@ MUTANTS: tuple[Mutant, ...] = (
       'return "afresh"',
       "a sweep run retried after its worker died starts afresh instead of going on from its checkpoint"),
     M("sweep.retry_ignores_the_command", "ssf_taichi/sweep.py",
-      'if s.get("command") != " ".join(shlex.quote(a) for a in command):',
+      'if s.get("command") != command:',
       'if False:',
       "a retry takes over the folder of another run (another seed) instead of leaving it refused"),
 )
