@@ -222,31 +222,16 @@ class RunAnalysis:
         ax = self.setup.analysis.get("axial")
         if ax and self.profiles:
             L = ax["length"]
-            use = [(n, c, C) for n, c, C in self.profiles if n > 0.05]
             sel = self.profiles[:: max(1, len(self.profiles) // 6)] + [self.profiles[-1]]
             plots.plot_profiles(w.dir / "plots" / "axial_profiles.png", sel[0][1] + L / 2,
                                 {f"{n:.2f} rot": C for n, c, C in sel},
                                 "axial position from end plate (m)", "fraction of colour 1 (-)",
                                 "axial concentration profiles")
-            if use:
-                D = fit_dispersion([c + L / 2 for _, c, _ in use], [C for _, _, C in use],
-                                   [n for n, _, _ in use], L, slice_width_m=L / ax["n_slices"])
-                res["dispersion_m2_per_rev"] = float(D)
-                # one fit per whole rotation, the thesis' read-out (after 5 and after 7)
-                res["dispersion_by_rotation_m2_per_rev"] = {
-                    str(k): float(v) for k, v in dispersion_by_rotation(self.profiles, L, L / ax["n_slices"]).items()}
-                res["rotations_to_axial_mixed"] = (float(rotations_to_mixed(D, L, MIXED_ENTROPY, ax["n_slices"]))
-                                                   if D > 0 else None)
-            else:
-                res["dispersion_m2_per_rev"] = None
-            # measured, not extrapolated: the read-out without diffusion, from the profiles (kept
-            # over resumes in the checkpoint, unlike a metrics column added later)
-            n_s = np.array([n for n, _c, _C in self.profiles])
-            sa = np.array([axial_entropy(C) for _n, _c, C in self.profiles])
-            ok = np.isfinite(n_s) & np.isfinite(sa)
-            if ok.any() and self.setup.omega:
-                res["final_axial_entropy"] = float(sa[ok][-1])
-                res["rotations_to_axial_mixed_measured"] = mixing_time(n_s[ok], sa[ok], MIXED_ENTROPY)
+            out = axial_results(self.profiles, L, ax["n_slices"], bool(self.setup.omega))
+            res.update(out)
+            if "final_axial_entropy" in out:
+                n_s = np.array([n for n, _c, _C in self.profiles])
+                sa = np.array([axial_entropy(C) for _n, _c, C in self.profiles])
                 plots.plot_series(w.dir / "plots" / "axial_entropy.png", n_s, {"axial slice entropy": sa},
                                   "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
                                   "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
@@ -258,3 +243,35 @@ class RunAnalysis:
             if hasattr(m, "plots"):
                 m.plots(w)
         return res
+
+
+def axial_results(profiles, length_m: float, n_slices: int, rotating: bool) -> dict:
+    """Axial-mixing results of a 3D drum run (docs/model.md section 4) from its profiles
+    [(rotations, slice centres in drum-centred coordinates (m), fraction of colour 1)]:
+    `dispersion_m2_per_rev` (Eq. 3.10 fitted jointly to the profiles after 0.05 rotation; None
+    without any), `dispersion_by_rotation_m2_per_rev` (one fit per whole rotation, the thesis'
+    read-out), `rotations_to_axial_mixed` (Eq. 3.10 extrapolated to S = 0.9) and, for a rotating
+    drum, the measured `final_axial_entropy` and `rotations_to_axial_mixed_measured` (Eq. 3.11 of
+    the slice profiles, no diffusion assumed)."""
+    L = float(length_m)
+    res = {}
+    use = [(n, c, C) for n, c, C in profiles if n > 0.05]
+    if use:
+        D = fit_dispersion([np.asarray(c, float) + L / 2 for _, c, _ in use], [C for _, _, C in use],
+                           [n for n, _, _ in use], L, slice_width_m=L / n_slices)
+        res["dispersion_m2_per_rev"] = float(D)
+        res["dispersion_by_rotation_m2_per_rev"] = {
+            str(k): float(v) for k, v in dispersion_by_rotation(profiles, L, L / n_slices).items()}
+        res["rotations_to_axial_mixed"] = (float(rotations_to_mixed(D, L, MIXED_ENTROPY, n_slices))
+                                           if D > 0 else None)
+    else:
+        res["dispersion_m2_per_rev"] = None
+    # measured, not extrapolated: the read-out without diffusion, from the profiles (kept over
+    # resumes in the checkpoint, unlike a metrics column added later)
+    n_s = np.array([n for n, _c, _C in profiles], float)
+    sa = np.array([axial_entropy(C) for _n, _c, C in profiles], float)
+    ok = np.isfinite(n_s) & np.isfinite(sa)
+    if ok.any() and rotating:
+        res["final_axial_entropy"] = float(sa[ok][-1])
+        res["rotations_to_axial_mixed_measured"] = mixing_time(n_s[ok], sa[ok], MIXED_ENTROPY)
+    return res

@@ -101,6 +101,18 @@ def test_entropy_hand_computed_two_cells():
     assert entropy_of_mixing(pos, tag, 1.0, origin=(0, 0)) == pytest.approx(expected, rel=1e-12)
 
 
+def test_entropy_weights_each_cell_by_its_grains():
+    # Eq. 2.5: cell A holds 3 grains (2 of colour 1), cell B one grain of colour 0; the mixed
+    # cell counts 3/4 of the bed, not 1/2, so an unweighted mean of the cells is wrong
+    pos = np.array([[0.1, 0.1]] * 3 + [[1.1, 0.1]])
+    tag = np.array([1, 1, 0, 0])
+    h = lambda x: (x * np.log(x) if x > 0 else 0.0) + ((1 - x) * np.log(1 - x) if x < 1 else 0.0)
+    expected = h(2 / 3) * 3 / 4 / h(0.5)
+    got = entropy_of_mixing(pos, tag, 1.0, origin=(0, 0))
+    assert got == pytest.approx(expected, rel=1e-12)
+    assert abs(got - h(2 / 3) / 2 / h(0.5)) > 0.1
+
+
 def test_entropy_bad_inputs():
     pos = _lattice_2d(4)
     with pytest.raises(ValueError, match="cell_size"):

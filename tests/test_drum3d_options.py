@@ -19,6 +19,8 @@
   a half turn packs up to 18 baffle particles into a grid cell (16 for the grains alone were
   the capacity before), and the bed settles among them without a grid-cell overflow.
 """
+import math
+
 import numpy as np
 import pytest
 
@@ -77,6 +79,16 @@ def _drum3d(**over):
     p = resolve_params(scene, {"n_particles": 700, "diameter": 0.1, "length": 0.05, "settle_time": 0.3,
                                **over})
     return scene.build(p, Context(log=lambda s: None)).model
+
+
+def test_inclined_drum_tilts_gravity_along_the_axis(ti_cpu):
+    """Axis (y) inclined by 20 degrees, +y end up: gravity has g sin 20 along -y and g cos 20
+    along -z; a level drum has none along the axis."""
+    from ssf_taichi.constants import GRAVITY
+    a = math.radians(20.0)
+    assert _drum3d(incline_deg=20.0, settle_time=0.0).gravity == pytest.approx(
+        (0.0, -GRAVITY * math.sin(a), -GRAVITY * math.cos(a)), rel=1e-12)
+    assert _drum3d(settle_time=0.0).gravity == pytest.approx((0.0, 0.0, -GRAVITY), rel=1e-12)
 
 
 def test_end_plate_friction_reaches_the_plates(ti_cpu):

@@ -46,7 +46,7 @@ pytestmark = pytest.mark.usefixtures("ti_cpu")
 
 R0, M0 = WHEAT.radius, WHEAT.mass
 G = 9.81
-# friction values that differ strongly between pairs and walls (SPEC: 0.5/1.0 vs 1.5/3.0)
+# friction values that differ strongly between pairs and walls (docs/model.md 1.1: 0.5/1.0 vs 1.5/3.0)
 FRICTION = dict(mu_pp=0.3, gamma_pp=0.5, mu_pw=1.2, gamma_pw=3.0)
 REL_TOL = 1e-9
 
@@ -122,7 +122,7 @@ def rigid_velocity(rot, x):
 
 
 def geometry_velocity(rot, x_ref, t, dt):
-    """Prescribed displacement over one step / dt (SPEC section 1: geometry particles)."""
+    """Prescribed displacement over one step / dt (docs/model.md 2.3: geometry particles)."""
     return (rigid_rotate(rot, x_ref, t + dt) - rigid_rotate(rot, x_ref, t)) / dt
 
 

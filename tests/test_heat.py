@@ -145,6 +145,32 @@ def test_heat_source_matches_frozen_response():
     assert fit_alpha(t, noisy, n, pairs, [], 7, 0.0, rate, 0.1)["alpha_per_s"] == pytest.approx(A, rel=0.02)
 
 
+def test_heat_source_is_on_only_within_its_window():
+    """dT/dt = rate for t in [t_on, t_off): the share of a step that the window covers, and a lone
+    grain (no contacts, no wall) heated over 0.7 s of a 2 s run rises by rate x 0.7 s."""
+    src = HeatSource((0,), 1.0, t_on_s=1.0, t_off_s=3.0)
+    for (t0, t1), f in {(0.0, 2.0): 0.5, (2.0, 4.0): 0.5, (1.5, 2.5): 1.0, (3.0, 4.0): 0.0,
+                        (0.0, 1.0): 0.0}.items():
+        assert src.fraction(t0, t1) == pytest.approx(f, abs=1e-15)
+    rate = 0.02
+    heat = HeatModule(HeatParams.constant_alpha(A, sources=(HeatSource((0,), rate, t_on_s=0.55, t_off_s=1.25),),
+                                                T_init_K=300.0))
+    sim = frozen([[0.0, 0.0]], [heat])
+    sim.run(2.0)
+    assert heat.temperatures()[0] - 300.0 == pytest.approx(rate * 0.7, rel=1e-9)
+
+
+def test_probe_response_with_wall_exchange_relaxes_to_rate_over_alpha_wall():
+    """One pen grain touching the wall only: theta_k = (rate / alpha_w) (1 - (1 - dt alpha_w)^k),
+    the explicit scheme's exact solution, levelling off at rate / alpha_w."""
+    from ssf_taichi.modules.probe_fit import frozen_response
+    rate, a_w, dt = 0.03, 0.2, 0.1
+    out = frozen_response(1, np.zeros((0, 2), int), [0], 0, A, a_w, rate, dt, 400)
+    k = np.arange(401)
+    assert out == pytest.approx(rate / a_w * (1 - (1 - dt * a_w) ** k), rel=1e-12, abs=1e-15)
+    assert out[-1] == pytest.approx(rate / a_w, rel=1e-3)
+
+
 # ------------------------------------------------------------------ stability guard
 
 def test_unstable_heat_step_refused_a_priori():

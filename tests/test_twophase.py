@@ -72,6 +72,8 @@ def test_isothermal_growth_matches_closed_form_logistic_and_yields(ti_cpu):
     # Eq. 15 by hand, in grams: (1.22 * 18 - 2 * 1.16 * 24.42 - 3 * 1.46) / 32 g water per g O2
     assert GR.water_per_o2 == pytest.approx((1.22 * 18 - 2 * 1.16 * 24.42 - 3 * 1.46) / 32, rel=1e-12)
     assert GR.substrate_per_o2 == pytest.approx(1.46 * 30 / 32, rel=1e-12)
+    # Eq. 13 by hand: 32 g O2 per 1.16 Cmol of biomass (24.42 g/Cmol)
+    assert GR.o2_per_biomass == pytest.approx(32 / (1.16 * 24.42), rel=1e-12)
 
 
 def test_growth_error_falls_with_tol(ti_cpu):
@@ -153,6 +155,28 @@ def test_mass_transfer_scales_with_the_root_of_the_velocity(ti_cpu):
 
 
 
+def test_superficial_velocity_at_the_inlet_is_the_flow_over_a_face(ti_cpu):
+    """Eq. 6's velocity: all air entering the inlet cell leaves it through its faces, so its
+    superficial velocity at unit aeration is 1 / (face area), the face being one grain deep
+    (d_p) and one cell wide."""
+    sim, m = _small_bed_module(aeration="0:1")
+    g, s = m.grid, m.solver
+    assert g.face_m2 == pytest.approx(m.d_p * g.width_m, rel=1e-12)
+    inlet = np.flatnonzero(s._qin_host > 0)
+    assert len(inlet) == 1 and s._qin_host[inlet[0]] == pytest.approx(1.0, rel=1e-12)
+    assert s.v_unit[inlet[0]] == pytest.approx(1.0 / g.face_m2, rel=1e-9)
+
+
+def test_rim_grains_exchange_heat_with_the_wall(ti_cpu):
+    """The grains within the contact gap of the mantle (the small bed puts its outermost grains
+    0.2 mm from it) are the wall contacts of Eq. 8; none of the inner grains is."""
+    sim, m = _small_bed_module(aeration="0:0")
+    gap = m.p.conduction.contact_gap_m
+    clearance = m.p.drum_radius_m - (np.hypot(m.x[:, 0], m.x[:, 1]) + m.r)     # grain surface to wall
+    assert clearance.min() == pytest.approx(0.2e-3, rel=1e-6)
+    assert m.n_wall == int((clearance <= gap).sum()) and 0 < m.n_wall < m.n // 4
+
+
 # -- conduction and wall (the heat module's law, Eq. 8) ---------------------------------------
 
 def test_contact_conduction_uses_alpha_of_T_and_conserves_heat(ti_cpu):
@@ -167,6 +191,8 @@ def test_contact_conduction_uses_alpha_of_T_and_conserves_heat(ti_cpu):
     # equal capacities: the difference decays as exp(-2 a t) (alpha(T) is symmetric about the mean)
     assert T[1] - T[0] == pytest.approx(10.0 * math.exp(-2 * a * p.conduction_capacity / Cp * dt), rel=1e-6, abs=0)
     assert T.sum() == pytest.approx(610.0, rel=1e-13, abs=0)
+    # Eq. 8's capacity by hand: 40 mg dry wheat at 2300 J/(kg K) and 32 mg water at 4184
+    assert p.conduction_capacity == pytest.approx(4e-5 * 2300 + 3.2e-5 * 4184, rel=1e-12)
 
 
 def test_wall_contact_relaxes_to_the_wall(ti_cpu):
@@ -288,6 +314,19 @@ def test_module_outputs_and_snapshots(ti_cpu, tmp_path):
     assert (tmp_path / "maps" / "movie.mp4").stat().st_size > 1000
     summ = m.summary(sim)
     assert summ["grid"]["M"] == 16 and summ["pressure"]["residual"] < 1e-9
+    # the read-outs of the last record: outlet air flow-weighted over the outlet faces, near
+    # saturation (in equilibrium with grains of a_w 0.998); biomass per kg initial dry matter
+    rec, st, g, s = m.series[-1], m.solver.state(), m.solver.gas(), m.solver
+    q, a = s.outlet_q_unit, s.outlet_cell
+    T_out = (q * g["T"][a]).sum() / q.sum()
+    assert np.ptp(g["T"][a]) > 0.01                                 # the weighting matters here
+    assert rec["T_outlet_C"] == pytest.approx(T_out - ZERO_C_K, rel=1e-12)
+    C_out = (q * g["C"][a]).sum() / q.sum()
+    assert rec["rh_outlet"] == pytest.approx(C_out * 8.314462618 * T_out / (0.018015 * psat_Pa(T_out)), rel=2e-3)
+    assert 0.95 < rec["rh_outlet"] < 1.1
+    assert rec["biomass"] == pytest.approx(st["X"].sum() / (m.n * m.p.C_s0_kg), rel=1e-12)
+    assert abs(st["C_s"].sum() / (m.n * m.p.C_s0_kg) - 1) > 1e-5    # substrate used: C_s differs
+    assert rec["moisture"] == pytest.approx(st["X_w"].sum() / st["C_s"].sum(), rel=1e-12)
 
 
 def test_aeration_schedule_changes_the_flow_at_its_time(ti_cpu):
@@ -328,6 +367,13 @@ def test_appendix_water_balance():
     assert r["x_ws"] == pytest.approx(0.578, rel=0.01)      # thesis 0.578; its constants give 0.581
     assert r["a_w"] == pytest.approx(0.982, abs=5e-4)
     assert water_activity_a5(0.578) == pytest.approx(0.982, abs=5e-4)
+    # Eqs. A2-A4 term by term at 1.2 mol O2 per kg IDM, the thesis' constants
+    o = 1.2
+    dW = -o * 4.5e5 / 2.5e6 - o * 1.16 * 0.025 * 2 + o * 1.22 * 0.018 - o * 1.46 * 0.003
+    dSDM = -o * 1.46 * 0.030 - o * 0.76 * 0.02763
+    assert r["dW"] == pytest.approx(dW, rel=1e-12) and r["dSDM"] == pytest.approx(dSDM, rel=1e-12)
+    assert r["x_ws"] == pytest.approx((0.8 + dW) / (1 + dSDM), rel=1e-12)
+    assert r["x_ws"] == pytest.approx(0.5807, abs=1e-4)
 
 
 # -- bad input -----------------------------------------------------------------------------------

@@ -102,6 +102,15 @@ def test_no_sharing_while_a_neighbour_still_has_capacity():
     np.testing.assert_allclose(vf, [0.0, 1 / 6, 1 / 6, 1 / 6], rtol=1e-12, atol=1e-24)
 
 
+def test_a_step_shorter_than_one_over_u_shares_the_fraction_u_dt():
+    """Both grains full (nothing to FILL): the donor shares u dt_w of its free water, split
+    equally among itself and its one neighbour: 0.25 x 3 uL / 2 = 0.375 uL moves over."""
+    va, vf, w = one_step(row(2), [2.0, 2.0], [3.0, 0.0], u_per_s=1.0, dt_w_s=0.25)
+    assert w.interval_s == 0.25
+    np.testing.assert_allclose(va, [2.0, 2.0], rtol=1e-12)
+    np.testing.assert_allclose(vf, [3.0 - 0.375, 0.375], rtol=1e-12)
+
+
 def test_wall_contact_grains_absorb_but_pass_nothing_on():
     floor = Plane((0.0, -0.999 * D / 2), (0.0, 1.0), name="floor")
     x = np.array([[0.0, 0.0], [0.0, 0.999 * D]])            # grain 0 on the floor, grain 1 above
