@@ -230,8 +230,7 @@ class RunAnalysis:
             out = axial_results(self.profiles, L, ax["n_slices"], bool(self.setup.omega))
             res.update(out)
             if "final_axial_entropy" in out:
-                n_s = np.array([n for n, _c, _C in self.profiles])
-                sa = np.array([axial_entropy(C) for _n, _c, C in self.profiles])
+                n_s, sa = _axial_entropy_series(self.profiles)
                 plots.plot_series(w.dir / "plots" / "axial_entropy.png", n_s, {"axial slice entropy": sa},
                                   "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
                                   "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
@@ -268,10 +267,16 @@ def axial_results(profiles, length_m: float, n_slices: int, rotating: bool) -> d
         res["dispersion_m2_per_rev"] = None
     # measured, not extrapolated: the read-out without diffusion, from the profiles (kept over
     # resumes in the checkpoint, unlike a metrics column added later)
-    n_s = np.array([n for n, _c, _C in profiles], float)
-    sa = np.array([axial_entropy(C) for _n, _c, C in profiles], float)
+    n_s, sa = _axial_entropy_series(profiles)
     ok = np.isfinite(n_s) & np.isfinite(sa)
     if ok.any() and rotating:
         res["final_axial_entropy"] = float(sa[ok][-1])
         res["rotations_to_axial_mixed_measured"] = mixing_time(n_s[ok], sa[ok], MIXED_ENTROPY)
     return res
+
+
+def _axial_entropy_series(profiles):
+    """Rotations and Eq. 3.11 slice entropy of each stored profile (two arrays)."""
+    n_s = np.array([n for n, _c, _C in profiles], float)
+    sa = np.array([axial_entropy(C) for _n, _c, C in profiles], float)
+    return n_s, sa
