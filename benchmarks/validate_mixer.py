@@ -16,6 +16,8 @@ can check:
   - wheat and peas mix alike (cases 5 vs 1, 6 vs 3),
   - without wall friction the bed turns with the blade (--friction-study: case 1 with
     wall_friction=false; the bed's mean angular speed about the axis against the blade's).
+Each case's entropy curve is also read for how far it has levelled off (the slope over its last
+3 rotations and a fit S_inf - A exp(-n / tau); --plot prints it for every series kept).
 The 60-rotation run (entropy levels off at ~0.87 after 30-40 rotations) is
 `--cases 1 --rotations 60` (or, after case 1's 12, `--cases 1 --rotations 60 --resume --extend`).
 
@@ -239,6 +241,19 @@ def plot_entropy(out: Path, path: Path) -> Path:
     return path
 
 
+def plateau_text(rotations, entropy) -> str:
+    """One line on how far an entropy series has levelled off (analysis.entropy_plateau)."""
+    from ssf_taichi.analysis import entropy_plateau
+    p = entropy_plateau(rotations, entropy)
+    tail = (f"rises {p['tail_slope_per_rotation']:+.4f} per rotation over rotations "
+            f"{p['tail_span'][0]:.1f}-{p['tail_span'][1]:.1f}" if p["tail_span"] else "too short for a slope")
+    if p["s_inf"] is None:
+        return tail
+    return (f"{tail}; fit S_inf - A exp(-n / tau) from rotation 1: S_inf {p['s_inf']:.3f}, tau "
+            f"{p['tau_rotations']:.1f} rotations, within 0.01 of S_inf after {p['rotations_to_within_0_01']:.0f}, "
+            f"rms {p['rms']:.3f}" + ("" if p["constrained"] else " (tau beyond the data: S_inf extrapolated)"))
+
+
 def _per_rotation(s: dict):
     """DEM wall seconds per blade rotation done (a run stopped early has done fewer than asked)."""
     if not (s.get("wall_time_s") and s.get("rotations") and s.get("duration_s") and s.get("simulated_time_s")):
@@ -273,6 +288,8 @@ def main(argv=None):
     out = Path(a.out)
     if a.plot:
         print(plot_entropy(out, Path(a.plot)))
+        for case, (label, _sub, rot, ent) in sorted(entropy_series(out, Path(a.plot).with_suffix(".csv")).items()):
+            print(f"{case} ({label}): {plateau_text(rot, ent)}")
         return None
     if a.compare:
         r = rpm_ratios(out)
@@ -289,14 +306,16 @@ def main(argv=None):
         r = s.get("results", {})
         p = r.get("pept", {})
         m = out / tag / "metrics.csv"
-        ent = {}
+        ent, plateau = {}, None
         if m.exists():
-            data = np.genfromtxt(m, delimiter=",", names=True)
+            data = np.atleast_1d(np.genfromtxt(m, delimiter=",", names=True))
+            if data.size >= 2:
+                plateau = plateau_text(data["rotations"], data["entropy"])
             for k in range(1, int(a.rotations) + 1):
                 sel = np.flatnonzero(data["rotations"] >= k - 1e-6)
                 if len(sel):
                     ent[k] = float(data["entropy"][sel[0]])
-        rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, mean_speed_mm_s=p.get("mean_speed_mm_s"),
+        rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, entropy_plateau=plateau, mean_speed_mm_s=p.get("mean_speed_mm_s"),
                          mean_speed_top_mm_s=p.get("mean_speed_top_mm_s"),
                          mean_speed_interior_mm_s=p.get("mean_speed_interior_mm_s"),
                          tracer_z_period_s=p.get("tracer_z_period_s"),
@@ -324,6 +343,8 @@ def main(argv=None):
               f"{r['tracer_z_period_s']} s, below 4 blade periods {r.get('tracer_z_fast_period_s')} s "
               f"(blade {r['blade_period_s']} s); bed turning {r['bed_angular_speed_rad_s']} "
               f"rad/s (blade {r['blade_angular_speed_rad_s']:.3g}); {r['wall_s_per_rotation']} s per rotation")
+        if r["entropy_plateau"]:
+            print(f"  entropy: {r['entropy_plateau']}")
     for k, v in checks.items():
         print(k, v)
     return report

@@ -13,6 +13,7 @@ from ssf_taichi.analysis import (
     entropy_3d_slices,
     entropy_cell_size_2d,
     entropy_of_mixing,
+    entropy_plateau,
     fill_angle,
     fit_dispersion,
     froude,
@@ -172,6 +173,35 @@ def test_mixing_time_interpolation_and_none():
     assert mixing_time(rot, np.full(5, 0.95)) == 0.0
     with pytest.raises(ValueError):
         mixing_time(rot[::-1], s)
+
+
+def test_entropy_plateau_recovers_a_known_saturation_and_says_when_it_cannot():
+    rng = np.random.default_rng(3)
+    r = np.arange(0.0, 60.0 + 1e-9, 0.12)
+    s = 0.87 - 0.8 * np.exp(-r / 9.0) + rng.normal(0.0, 0.005, r.size)
+    p = entropy_plateau(r, s)
+    assert p["s_inf"] == pytest.approx(0.87, abs=0.005)
+    assert p["tau_rotations"] == pytest.approx(9.0, rel=0.05)
+    assert p["constrained"] is True and p["rms"] == pytest.approx(0.005, rel=0.2)
+    # the fit reaches 0.01 below the plateau where 0.8 exp(-n / 9) = 0.01
+    assert p["rotations_to_within_0_01"] == pytest.approx(9.0 * math.log(80.0), rel=0.05)
+    assert abs(p["tail_slope_per_rotation"]) < 0.003 and p["tail_span"] == pytest.approx([57.0, 60.0], abs=0.13)
+    # a straight line has not bent over: the best tau is longer than the span, flagged
+    line = entropy_plateau(r[r <= 12], 0.1 + 0.02 * r[r <= 12])
+    assert line["constrained"] is False
+    assert line["tail_slope_per_rotation"] == pytest.approx(0.02, rel=1e-6)
+    # a rising tail is a rising tail: the first 12 rotations of the curve still climb
+    early = entropy_plateau(r[r <= 12], s[r <= 12])
+    assert early["tail_slope_per_rotation"] == pytest.approx(0.8 / 9.0 * math.exp(-10.5 / 9.0), rel=0.3)
+    # a run's repeated final row is taken once; too few samples: no fit, the slope only
+    rr, ss = np.append(r[:30], r[29]), np.append(s[:30], s[29])
+    assert entropy_plateau(rr, ss)["n_fitted"] == np.count_nonzero(r[:30] >= 1.0)
+    few = entropy_plateau([0.0, 0.5, 1.0], [0.1, 0.2, 0.3])
+    assert few["s_inf"] is None and few["tail_slope_per_rotation"] == pytest.approx(0.2)
+    with pytest.raises(ValueError, match="increasing"):
+        entropy_plateau(r[::-1], s)
+    with pytest.raises(ValueError, match="tail_rotations"):
+        entropy_plateau(r, s, tail_rotations=0)
 
 
 # ---------------------------------------------------------------- drum geometry (ch. 2 Appendix)

@@ -51,3 +51,13 @@ def test_entropy_figure_keeps_series_of_folders_gone(tmp_path):
     again = vm.entropy_series(tmp_path / "nothing", kept)           # the CSV alone
     assert sorted(again) == ["case1", "case3", "case4"]
     np.testing.assert_allclose(again["case4"][3], ent4, atol=1e-5)
+
+
+def test_plateau_line_reads_the_fit_and_flags_an_extrapolation():
+    vm = _validate_mixer()
+    r = np.arange(0.0, 40.0 + 1e-9, 0.25)
+    sat = vm.plateau_text(r, 0.87 - 0.8 * np.exp(-r / 8.0))
+    assert "S_inf 0.870" in sat and "tau 8.0 rotations" in sat and "extrapolated" not in sat
+    line = vm.plateau_text(r[r <= 12], 0.1 + 0.02 * r[r <= 12])
+    assert "rises +0.0200 per rotation" in line and "extrapolated" in line
+    assert vm.plateau_text([0.0, 1.0], [0.1, 0.2]).startswith("rises +0.1000 per rotation")

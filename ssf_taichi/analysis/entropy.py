@@ -32,6 +32,7 @@ __all__ = [
     "entropy_cell_size_2d",
     "entropy_3d_slices",
     "mixing_time",
+    "entropy_plateau",
 ]
 
 
@@ -257,3 +258,99 @@ def mixing_time(rotations, entropy, threshold=MIXED_ENTROPY):
         return float(r[0])
     r0, r1, s0, s1 = r[i - 1], r[i], s[i - 1], s[i]
     return float(r0 + (threshold - s0) * (r1 - r0) / (s1 - s0))
+
+
+def entropy_plateau(rotations, entropy, from_rotation=1.0, tail_rotations=3.0, tau_max=1000.0) -> dict:
+    """How far an entropy curve has levelled off: a saturating fit and the slope of its tail.
+
+    The thesis says the mixer's entropy "levels off at about 0.87 after 30-40 rotations"
+    (ch. 4, Fig. 4.10). A run shorter than that can only say how fast it still rises; this
+    read-out gives both, so that a 12-rotation and a 60-rotation run are compared alike.
+
+    Fit, by least squares over the samples from ``from_rotation`` on (the first rotation is the
+    start-up transient of a bed at rest),
+
+        S(n) = S_inf - A * exp(-n / tau),
+
+    linear in ``S_inf`` and ``A`` for a given ``tau`` (rotations), ``tau`` found on a log grid
+    from 0.1 to ``tau_max`` and refined by golden section. The tail slope is the linear
+    regression slope (per rotation) over the last ``tail_rotations`` rotations of data.
+
+    Parameters
+    ----------
+    rotations, entropy : array_like, shape (K,)
+        Blade (or drum) rotations (-), increasing, and the entropy (-); ``nan`` skipped, of
+        samples at the same rotation the last kept.
+    from_rotation : float
+        First rotation fitted (-).
+    tail_rotations : float
+        Span of the tail slope (-), > 0.
+    tau_max : float
+        Largest time constant tried (rotations).
+
+    Returns
+    -------
+    dict
+        ``s_inf`` (-), ``tau_rotations``, ``rms`` (-, fit residual), ``n_fitted`` (samples),
+        ``constrained`` (False when the best ``tau`` is longer than the fitted span: the curve has
+        not bent over yet, so ``s_inf`` is an extrapolation, not a plateau seen),
+        ``rotations_to_within_0_01`` (where the fit comes within 0.01 of ``s_inf``), and
+        ``tail_slope_per_rotation`` with ``tail_span`` (its first and last rotation).
+        ``s_inf`` and the fit keys are None with fewer than 4 samples to fit.
+    """
+    r = np.asarray(rotations, dtype=np.float64)
+    s = np.asarray(entropy, dtype=np.float64)
+    if r.ndim != 1 or r.shape != s.shape:
+        raise ValueError(f"rotations and entropy must be 1D of equal length, got {r.shape}, {s.shape}")
+    if not tail_rotations > 0:
+        raise ValueError(f"tail_rotations must be > 0, got {tail_rotations}")
+    if not tau_max > 0.1:
+        raise ValueError(f"tau_max must be > 0.1 rotations, got {tau_max}")
+    keep = np.isfinite(s)
+    r, s = r[keep], s[keep]
+    if np.any(np.diff(r) < 0):
+        raise ValueError("rotations must be increasing")
+    last = np.append(np.diff(r) > 0, True)      # a repeated sample time (a run's final row): the last
+    r, s = r[last], s[last]
+    out = dict(s_inf=None, tau_rotations=None, rms=None, constrained=None, rotations_to_within_0_01=None,
+               tail_slope_per_rotation=None, tail_span=None)
+    if r.size >= 2:
+        t = r >= r[-1] - tail_rotations
+        if np.count_nonzero(t) >= 2:
+            out["tail_slope_per_rotation"] = float(np.polyfit(r[t], s[t], 1)[0])
+            out["tail_span"] = [float(r[t][0]), float(r[-1])]
+    sel = r >= from_rotation
+    rf, sf = r[sel], s[sel]
+    out["n_fitted"] = int(rf.size)
+    if rf.size < 4:
+        return out
+
+    def solve(tau):
+        e = np.exp(-(rf - rf[0]) / tau)
+        m = np.stack([np.ones_like(rf), -e], axis=1)
+        coef, *_ = np.linalg.lstsq(m, sf, rcond=None)
+        res = sf - m @ coef
+        return float(res @ res), coef
+
+    grid = np.geomspace(0.1, tau_max, 200)
+    costs = np.array([solve(t)[0] for t in grid])
+    k = int(np.argmin(costs))
+    lo, hi = np.log(grid[max(k - 1, 0)]), np.log(grid[min(k + 1, grid.size - 1)])
+    g = (np.sqrt(5.0) - 1) / 2
+    for _ in range(60):     # golden section on log(tau)
+        a, b = hi - g * (hi - lo), lo + g * (hi - lo)
+        if solve(np.exp(a))[0] < solve(np.exp(b))[0]:
+            hi = b
+        else:
+            lo = a
+    tau = float(np.exp(0.5 * (lo + hi)))
+    cost, (s_inf, amp) = solve(tau)
+    amp_at_0 = float(amp) * np.exp(rf[0] / tau)          # A of S_inf - A exp(-n / tau)
+    span = float(rf[-1] - rf[0])
+    out.update(s_inf=float(s_inf), tau_rotations=tau, rms=float(np.sqrt(cost / rf.size)),
+               constrained=bool(tau <= span))
+    if abs(amp_at_0) > 0.01:
+        out["rotations_to_within_0_01"] = float(tau * np.log(abs(amp_at_0) / 0.01))
+    else:
+        out["rotations_to_within_0_01"] = float(rf[0])
+    return out
