@@ -315,7 +315,8 @@ def main(argv=None):
                 sel = np.flatnonzero(data["rotations"] >= k - 1e-6)
                 if len(sel):
                     ent[k] = float(data["entropy"][sel[0]])
-        rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, entropy_plateau=plateau, mean_speed_mm_s=p.get("mean_speed_mm_s"),
+        rows[tag] = dict(status=s.get("status"), entropy_by_rotation=ent, entropy_plateau=plateau,
+                         entropy_random_mixture=r.get("entropy_random_mixture"), mean_speed_mm_s=p.get("mean_speed_mm_s"),
                          mean_speed_top_mm_s=p.get("mean_speed_top_mm_s"),
                          mean_speed_interior_mm_s=p.get("mean_speed_interior_mm_s"),
                          tracer_z_period_s=p.get("tracer_z_period_s"),
@@ -345,6 +346,8 @@ def main(argv=None):
               f"rad/s (blade {r['blade_angular_speed_rad_s']:.3g}); {r['wall_s_per_rotation']} s per rotation")
         if r["entropy_plateau"]:
             print(f"  entropy: {r['entropy_plateau']}")
+        if r["entropy_random_mixture"] is not None:
+            print(f"  a random mixture of the final bed on the same cells: S = {r['entropy_random_mixture']:.3f}")
     for k, v in checks.items():
         print(k, v)
     return report

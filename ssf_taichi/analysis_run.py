@@ -8,7 +8,8 @@ on its own (io/render.decorate: scene title, time, rotations, the main metric (e
 of the coloured field in its unit; moisture range; aggregate count), the view in 3D, a scale bar,
 and a colour legend or a colour bar in physical units; the picture is padded by FRAME_PAD_PX so
 that the walls are drawn completely);
-`finish()` computes the results (mixing time, dispersion fit in 3D, module summaries), writes
+`finish()` computes the results (mixing time, the entropy a random mixture of the final bed
+reaches on the same cells, dispersion fit in 3D, module summaries), writes
 the plots and returns the results dict for summary.json.
 """
 from __future__ import annotations
@@ -18,7 +19,8 @@ import math
 import numpy as np
 
 from .analysis import (axial_entropy, axial_profile, dispersion_by_rotation, entropy_3d_slices,
-                       entropy_of_mixing, fit_dispersion, mixing_time, rotations_to_mixed, surface_angle)
+                       entropy_of_mixing, fit_dispersion, mixing_time, random_mixture_entropy, rotations_to_mixed,
+                       surface_angle)
 from .constants import MIXED_ENTROPY
 from .io import plots
 from .io.render import GEOMETRY_RGB, decorate, pad_view, render, scalar_colors, tag_colors, view_label
@@ -48,15 +50,22 @@ def colours(tag, cfg: dict) -> np.ndarray:
     return tag if b is None else (tag >> int(b)) & 1
 
 
-def _entropy(st, ent: dict) -> float:
+def _entropy(st, ent: dict, tag=None) -> float:
     """The entropy of mixing of the state's grains as the scene's analysis 'entropy' asks: mean
-    over axial slices (3D, n_slices) or over the whole bed."""
-    tag = colours(st["tag"], ent)
+    over axial slices (3D, n_slices) or over the whole bed; `tag`: colours in place of the
+    state's."""
+    tag = colours(st["tag"], ent) if tag is None else tag
     if ent.get("n_slices"):
         _per, mean = entropy_3d_slices(st["x"], tag, ent["cell_size"], ent["n_slices"], axis=1,
                                        axis_range=ent.get("axis_range"))
         return float(mean)
     return float(entropy_of_mixing(st["x"], tag, ent["cell_size"]))
+
+
+def _random_entropy(st, ent: dict) -> tuple[float, float]:
+    """Mean and sd of the entropy of the state's grains with their colours shuffled: the level
+    of a random mixture on the same cells (analysis.random_mixture_entropy)."""
+    return random_mixture_entropy(colours(st["tag"], ent), lambda tag: _entropy(st, ent, tag))
 
 
 class RunAnalysis:
@@ -210,7 +219,13 @@ class RunAnalysis:
             mt = mixing_time(xs, ent, MIXED_ENTROPY) if np.isfinite(rot).any() else None
             res["mixing_time_rotations"] = mt
             res["final_entropy"] = float(ent[np.isfinite(ent)][-1])
-            plots.plot_series(w.dir / "plots" / "entropy.png", xs, {"entropy of mixing": ent},
+            series = {"entropy of mixing": ent}
+            cfg = self.setup.analysis.get("entropy")
+            if cfg and self.sim.n:      # the level a random mixture reaches on the same cells
+                sr, sd = _random_entropy(self.sim.state(), cfg)
+                res["entropy_random_mixture"], res["entropy_random_mixture_sd"] = sr, sd
+                series[f"random mixture, same cells ({sr:.3f})"] = np.full(len(ent), sr)
+            plots.plot_series(w.dir / "plots" / "entropy.png", xs, series,
                               xlabel, "S (-)", f"{self.setup.model.info.get('title', '')} entropy of mixing",
                               hline=MIXED_ENTROPY)
         srf = self.setup.analysis.get("surface")

@@ -19,6 +19,7 @@ from ssf_taichi.analysis import (
     froude,
     hogg_profile,
     mixing_time,
+    random_mixture_entropy,
     rotations_to_mixed,
     top_area_volume_ratio,
 )
@@ -202,6 +203,26 @@ def test_entropy_plateau_recovers_a_known_saturation_and_says_when_it_cannot():
         entropy_plateau(r[::-1], s)
     with pytest.raises(ValueError, match="tail_rotations"):
         entropy_plateau(r, s, tail_rotations=0)
+
+
+def test_random_mixture_entropy_is_the_level_of_the_cells_occupancy():
+    # 2 grains per cell, half of each colour: a shuffled cell is mixed with probability
+    # M / (2M - 1) ~ 1/2 (then S_cell = 1), else S_cell = 0, so S -> 0.5
+    m = 4000
+    x = np.stack([np.repeat(np.arange(m), 2) + 0.5, np.full(2 * m, 0.5)], axis=1)
+    tag = np.repeat([0, 1], m)
+    of = lambda t: entropy_of_mixing(x, t, 1.0)        # noqa: E731
+    assert of(tag) == 0.0
+    mean, sd = random_mixture_entropy(tag, of, n_draws=6, seed=1)
+    assert mean == pytest.approx(m / (2 * m - 1), abs=0.015) and 0 < sd < 0.02
+    assert random_mixture_entropy(tag, of, n_draws=6, seed=1) == (mean, sd)      # reproducible
+    # 400 grains per cell: close to 1 (binomial spread of each cell's fraction: 1 - 1/(2 n ln 2) per cell)
+    xb = np.stack([np.repeat(np.arange(10), 400) + 0.5, np.full(4000, 0.5)], axis=1)
+    tb = np.repeat([0, 1], 2000)
+    big, _ = random_mixture_entropy(tb, lambda t: entropy_of_mixing(xb, t, 1.0), n_draws=4)
+    assert big == pytest.approx(1 - 1 / (2 * 400 * math.log(2)), abs=0.002)
+    with pytest.raises(ValueError, match="n_draws"):
+        random_mixture_entropy(tag, of, n_draws=0)
 
 
 # ---------------------------------------------------------------- drum geometry (ch. 2 Appendix)

@@ -191,6 +191,9 @@ def test_drum2d_smoke_run_writes_output_contract(tmp_path, ssf_cache):
     # Fr = omega^2 R / g at 0.5 rpm, R 0.075 m: (0.05236 1/s)^2 x 0.075 m / 9.81 = 2.096e-5 (hand value)
     assert s["results"]["froude"] == pytest.approx(2.096e-5, rel=1e-3)
     assert s["results"]["top_area_volume_ratio_per_m"] > 0
+    # the unmixed bed lies below the level its grains reach with their colours shuffled
+    r = s["results"]
+    assert r["final_entropy"] + 0.2 < r["entropy_random_mixture"] <= 1.0 and r["entropy_random_mixture_sd"] >= 0
 
 
 def test_verify_case_selection_and_exit_status(capsys, isolated, monkeypatch):

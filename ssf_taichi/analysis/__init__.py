@@ -17,7 +17,8 @@ from .axial import (
     rotations_to_mixed,
 )
 from .drum import bed_height, fill_angle, froude, top_area_volume_ratio
-from .entropy import entropy_3d_slices, entropy_cell_size_2d, entropy_of_mixing, entropy_plateau, mixing_time
+from .entropy import (entropy_3d_slices, entropy_cell_size_2d, entropy_of_mixing, entropy_plateau, mixing_time,
+                      random_mixture_entropy)
 from .kinematics import rate_profile
 from .moisture import gradient_gone_time, gradient_index, sampling_scatter, slope_ratio
 from .packing import packing_order
@@ -29,6 +30,7 @@ __all__ = [
     "entropy_3d_slices",
     "mixing_time",
     "entropy_plateau",
+    "random_mixture_entropy",
     "fill_angle",
     "top_area_volume_ratio",
     "froude",

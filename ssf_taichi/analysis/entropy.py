@@ -33,6 +33,7 @@ __all__ = [
     "entropy_3d_slices",
     "mixing_time",
     "entropy_plateau",
+    "random_mixture_entropy",
 ]
 
 
@@ -354,3 +355,40 @@ def entropy_plateau(rotations, entropy, from_rotation=1.0, tail_rotations=3.0, t
     else:
         out["rotations_to_within_0_01"] = float(rf[0])
     return out
+
+
+def random_mixture_entropy(tag, entropy_of, n_draws: int = 8, seed: int = 0) -> tuple[float, float]:
+    """Entropy of a random mixture of the same grains: the level a perfectly mixed bed reaches.
+
+    With few grains per cell a random mixture does not give S = 1 (a cell of 2 grains of a
+    50/50 bed holds one colour only half the time: S = 0.5 for it), so a curve that "levels
+    off" must be read against this level, not against 1. The colour tags are permuted at random
+    over the same positions (the same counts of each colour) and ``entropy_of(tag)`` evaluated
+    for each draw.
+
+    Parameters
+    ----------
+    tag : array_like of int, shape (N,)
+        Colour tags 0/1 of the grains.
+    entropy_of : callable
+        ``entropy_of(tag) -> float``: the entropy of these grains (fixed positions, cells,
+        slices) for a tag array.
+    n_draws : int
+        Random permutations (>= 1).
+    seed : int
+        Seed of the permutations (reproducible).
+
+    Returns
+    -------
+    (float, float)
+        Mean and standard deviation (-) of the entropy over the draws (nan draws skipped).
+    """
+    if int(n_draws) < 1:
+        raise ValueError(f"n_draws must be >= 1, got {n_draws}")
+    tag = np.asarray(tag)
+    rng = np.random.default_rng(seed)
+    vals = np.array([float(entropy_of(rng.permutation(tag))) for _ in range(int(n_draws))])
+    vals = vals[np.isfinite(vals)]
+    if vals.size == 0:
+        return float("nan"), float("nan")
+    return float(vals.mean()), float(vals.std())
