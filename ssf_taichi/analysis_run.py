@@ -62,7 +62,7 @@ def _entropy(st, ent: dict, tag=None) -> float:
     return float(entropy_of_mixing(st["x"], tag, ent["cell_size"]))
 
 
-def _random_entropy(st, ent: dict) -> tuple[float, float]:
+def random_mixture_level(st, ent: dict) -> tuple[float, float]:
     """Mean and sd of the entropy of the state's grains with their colours shuffled: the level
     of a random mixture on the same cells (analysis.random_mixture_entropy)."""
     return random_mixture_entropy(colours(st["tag"], ent), lambda tag: _entropy(st, ent, tag))
@@ -222,7 +222,7 @@ class RunAnalysis:
             series = {"entropy of mixing": ent}
             cfg = self.setup.analysis.get("entropy")
             if cfg and self.sim.n:      # the level a random mixture reaches on the same cells
-                sr, sd = _random_entropy(self.sim.state(), cfg)
+                sr, sd = random_mixture_level(self.sim.state(), cfg)
                 res["entropy_random_mixture"], res["entropy_random_mixture_sd"] = sr, sd
                 series[f"random mixture, same cells ({sr:.3f})"] = np.full(len(ent), sr)
             plots.plot_series(w.dir / "plots" / "entropy.png", xs, series,

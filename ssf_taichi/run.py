@@ -260,10 +260,14 @@ def _entropy_warning(setup) -> str | None:
     cells, mean = len(counts), float(counts.mean())
     if cells >= ENTROPY_MIN_CELLS and mean >= ENTROPY_MIN_PER_CELL:
         return None
+    from .analysis_run import random_mixture_level
+    s_rand, _sd = random_mixture_level({"x": x, "tag": model.tag}, ent)
     return (f"entropy of mixing: {model.n_grains} grains fill {cells} cells of {h * 1e3:.3g} mm "
             f"({mean:.1f} grains per cell); with fewer than {ENTROPY_MIN_CELLS} cells of "
             f"{ENTROPY_MIN_PER_CELL} grains or more the entropy and the mixing time are not "
-            "meaningful: use more grains (n_particles)")
+            f"meaningful as they stand: a random mixture of these grains reaches only S = {s_rand:.2f} "
+            "on these cells (results: entropy_random_mixture), so read the curve against that level, "
+            "or use more grains (n_particles)")
 
 
 def _fmt_s(s: float) -> str:

@@ -362,7 +362,8 @@ def test_sigkill_sigterm_resume_equals_uninterrupted_run(tmp_path, ssf_cache, mo
                       progress=False, checkpoint_every_s=1e9, log=lambda s: None)   # only the final one
     assert s_ref["status"] == "completed"
     assert abs(s_ref["parameters_si"]["fill_effective"] - 0.122) < 0.001   # 60 grains, not fill = 0.33
-    assert any("entropy of mixing" in w and "not meaningful" in w for w in s_ref["warnings"])
+    warn = [w for w in s_ref["warnings"] if "entropy of mixing" in w and "not meaningful" in w]
+    assert len(warn) == 1 and "a random mixture of these grains reaches only S = 0." in warn[0]
     assert s_ref["resources"]["total_bytes"] > 0 and s_ref["resources"]["grid_cells"] > 0
     # the DEM time is estimated for the kernel the run chose (60 grains: serial)
     assert s_ref["kernel"] == "serial" and "(serial kernel," in s_ref["resources"]["dem_time_note"]
