@@ -251,7 +251,15 @@ def plateau_text(rotations, entropy) -> str:
         return tail
     return (f"{tail}; fit S_inf - A exp(-n / tau) from rotation 1: S_inf {p['s_inf']:.3f}, tau "
             f"{p['tau_rotations']:.1f} rotations, within 0.01 of S_inf after {p['rotations_to_within_0_01']:.0f}, "
-            f"rms {p['rms']:.3f}" + ("" if p["constrained"] else " (tau beyond the data: S_inf extrapolated)"))
+            f"rms {p['rms']:.3f}" + ("" if p["constrained"] else " (tau beyond the data: S_inf extrapolated)")
+            + (f" (the tail rises faster than the fit's {p['fit_tail_slope_per_rotation']:+.4f} per rotation: "
+               "not levelling off as fitted)" if _tail_outruns_fit(p) else ""))
+
+
+def _tail_outruns_fit(p: dict) -> bool:
+    """The measured tail slope is more than twice the fit's own (and 0.002 per rotation above it)."""
+    m, f = p.get("tail_slope_per_rotation"), p.get("fit_tail_slope_per_rotation")
+    return m is not None and f is not None and m > 2 * max(f, 0.0) + 0.002
 
 
 def _per_rotation(s: dict):

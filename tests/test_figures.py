@@ -61,3 +61,7 @@ def test_plateau_line_reads_the_fit_and_flags_an_extrapolation():
     line = vm.plateau_text(r[r <= 12], 0.1 + 0.02 * r[r <= 12])
     assert "rises +0.0200 per rotation" in line and "extrapolated" in line
     assert vm.plateau_text([0.0, 1.0], [0.1, 0.2]).startswith("rises +0.1000 per rotation")
+    # a curve that bends over and then climbs again: the fit is flagged by its own tail slope
+    kink = np.where(r < 12, 0.5 - 0.4 * np.exp(-r / 3.0), 0.5 - 0.4 * np.exp(-4.0) + 0.02 * (r - 12))
+    assert "not levelling off as fitted" in vm.plateau_text(r[r <= 17], kink[r <= 17])
+    assert "not levelling off as fitted" not in sat
