@@ -204,10 +204,11 @@ def entropy_series(out: Path, keep: Path | None = None) -> dict:
     return series
 
 
-def plot_entropy(out: Path, path: Path) -> Path:
+def plot_entropy(out: Path, path: Path) -> dict:
     """Entropy of mixing against blade rotations of every case (as thesis Fig. 4.10), one line
     per case, labelled by substrate, rpm and blade width: the case folders in `out` merged with
-    the series kept beside the figure (`path` with .csv, rewritten with the merged series)."""
+    the series kept beside the figure (`path` with .csv, rewritten with the merged series).
+    Returns the merged series (as entropy_series)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -238,7 +239,7 @@ def plot_entropy(out: Path, path: Path) -> Path:
             for a, b in zip(rot, ent):
                 if np.isfinite(b):
                     f.write(f"{case},{label},{substrate},{a:.4f},{b:.5f}\n")
-    return path
+    return series
 
 
 def plateau_text(rotations, entropy) -> str:
@@ -253,13 +254,7 @@ def plateau_text(rotations, entropy) -> str:
             f"{p['tau_rotations']:.1f} rotations, within 0.01 of S_inf after {p['rotations_to_within_0_01']:.0f}, "
             f"rms {p['rms']:.3f}" + ("" if p["constrained"] else " (tau beyond the data: S_inf extrapolated)")
             + (f" (the tail rises faster than the fit's {p['fit_tail_slope_per_rotation']:+.4f} per rotation: "
-               "not levelling off as fitted)" if _tail_outruns_fit(p) else ""))
-
-
-def _tail_outruns_fit(p: dict) -> bool:
-    """The measured tail slope is more than twice the fit's own (and 0.002 per rotation above it)."""
-    m, f = p.get("tail_slope_per_rotation"), p.get("fit_tail_slope_per_rotation")
-    return m is not None and f is not None and m > 2 * max(f, 0.0) + 0.002
+               "not levelling off as fitted)" if p["tail_outruns_fit"] else ""))
 
 
 def _per_rotation(s: dict):
@@ -295,8 +290,9 @@ def main(argv=None):
         ap.error("--extend goes on from the runs' checkpoints: give it with --resume")
     out = Path(a.out)
     if a.plot:
-        print(plot_entropy(out, Path(a.plot)))
-        for case, (label, _sub, rot, ent) in sorted(entropy_series(out, Path(a.plot).with_suffix(".csv")).items()):
+        series = plot_entropy(out, Path(a.plot))
+        print(a.plot)
+        for case, (label, _sub, rot, ent) in sorted(series.items()):
             print(f"{case} ({label}): {plateau_text(rot, ent)}")
         return None
     if a.compare:

@@ -188,6 +188,7 @@ def test_entropy_plateau_recovers_a_known_saturation_and_says_when_it_cannot():
     assert p["rotations_to_within_0_01"] == pytest.approx(9.0 * math.log(80.0), rel=0.05)
     assert abs(p["tail_slope_per_rotation"]) < 0.003 and p["tail_span"] == pytest.approx([57.0, 60.0], abs=0.13)
     assert p["fit_tail_slope_per_rotation"] == pytest.approx(0.8 / 9.0 * math.exp(-58.5 / 9.0), rel=0.1)
+    assert p["tail_outruns_fit"] is False
     # a straight line has not bent over: the best tau is longer than the span, flagged
     line = entropy_plateau(r[r <= 12], 0.1 + 0.02 * r[r <= 12])
     assert line["constrained"] is False

@@ -297,6 +297,8 @@ def entropy_plateau(rotations, entropy, from_rotation=1.0, tail_rotations=3.0, t
         not bent over yet, so ``s_inf`` is an extrapolation, not a plateau seen),
         ``fit_tail_slope_per_rotation`` (the fit's slope in the middle of the tail span: a
         measured tail slope well above it means the curve is not levelling off as fitted),
+        ``tail_outruns_fit`` (the measured tail slope is more than twice the fit's and 0.002 per
+        rotation above it),
         ``rotations_to_within_0_01`` (where the fit comes within 0.01 of ``s_inf``), and
         ``tail_slope_per_rotation`` with ``tail_span`` (its first and last rotation).
         ``s_inf`` and the fit keys are None with fewer than 4 samples to fit.
@@ -316,7 +318,8 @@ def entropy_plateau(rotations, entropy, from_rotation=1.0, tail_rotations=3.0, t
     last = np.append(np.diff(r) > 0, True)      # a repeated sample time (a run's final row): the last
     r, s = r[last], s[last]
     out = dict(s_inf=None, tau_rotations=None, rms=None, constrained=None, rotations_to_within_0_01=None,
-               tail_slope_per_rotation=None, tail_span=None, fit_tail_slope_per_rotation=None)
+               tail_slope_per_rotation=None, tail_span=None, fit_tail_slope_per_rotation=None,
+               tail_outruns_fit=None)
     if r.size >= 2:
         t = r >= r[-1] - tail_rotations
         if np.count_nonzero(t) >= 2:
@@ -354,7 +357,8 @@ def entropy_plateau(rotations, entropy, from_rotation=1.0, tail_rotations=3.0, t
                constrained=bool(tau <= span))
     if out["tail_span"]:       # the fit's own slope over the tail, to set against the measured one
         mid = 0.5 * (out["tail_span"][0] + out["tail_span"][1])
-        out["fit_tail_slope_per_rotation"] = float(amp_at_0 / tau * np.exp(-mid / tau))
+        out["fit_tail_slope_per_rotation"] = f = float(amp_at_0 / tau * np.exp(-mid / tau))
+        out["tail_outruns_fit"] = bool(out["tail_slope_per_rotation"] > 2 * max(f, 0.0) + 0.002)
     if abs(amp_at_0) > 0.01:
         out["rotations_to_within_0_01"] = float(tau * np.log(abs(amp_at_0) / 0.01))
     else:
