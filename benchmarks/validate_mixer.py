@@ -22,7 +22,8 @@ The 60-rotation run (entropy levels off at ~0.87 after 30-40 rotations) is
 `--cases 1 --rotations 60` (or, after case 1's 12, `--cases 1 --rotations 60 --resume --extend`).
 
     python benchmarks/validate_mixer.py --cases 1 --rotations 2          # ~40 min on 2 cores
-    python benchmarks/validate_mixer.py --rotations 12 --jobs 2          # the thesis' length
+    python benchmarks/validate_mixer.py --rotations 12 --jobs 2          # the thesis' length, 2 cases
+                                                                         # at a time, 1 thread each
 """
 from __future__ import annotations
 
@@ -38,9 +39,19 @@ from pathlib import Path
 import numpy as np
 
 
-def run_case(case, a, out: Path, extra=()):
-    tag = f"case{case}" + ("".join("_" + e.replace("=", "-") for e in extra))
-    d = out / tag
+def case_threads(a) -> int:
+    """CPU threads per case: --threads, else the cores shared out among the --jobs runs side by
+    side (a partitioned run whose partner thread is descheduled spins: docs/model.md 1.7)."""
+    if getattr(a, "threads", None):
+        return a.threads
+    return max(1, (os.cpu_count() or 1) // max(1, a.jobs))
+
+
+def case_command(case, a, d: Path, extra=()):
+    """What to do with one case in folder d: ("run", the `python -m ssf_taichi scene helix_mixer`
+    command), ("reuse", why) for a finished run kept as it is, or ("skip", why). Resumes a killed
+    (status still 'running') or interrupted run, and with --extend a finished shorter one, from
+    its checkpoint."""
     summ = d / "summary.json"
     s = json.loads(summ.read_text()) if summ.exists() else {}
     prev, planned = s.get("status"), s.get("rotations")
@@ -48,14 +59,11 @@ def run_case(case, a, out: Path, extra=()):
     has_ck = (d / "checkpoint.npz").exists()
     longer_ok = a.extend and shorter and has_ck
     if a.resume and prev == "completed" and not longer_ok:
-        if shorter:
-            print(f"case {case}: reused as it is, {planned:g} of the {a.rotations:g} rotations asked "
-                  + ("(--extend goes on from its checkpoint)" if has_ck
-                     else "(no checkpoint: run it again without --resume)"), flush=True)
-        return tag, s
+        return "reuse", (f"case {case}: reused as it is"
+                + (f", {planned:g} of the {a.rotations:g} rotations asked "
+                   + ("(--extend goes on from its checkpoint)" if has_ck
+                      else "(no checkpoint: run it again without --resume)") if shorter else ""))
     if a.resume and (longer_ok or prev in ("running", "interrupted")) and has_ck:
-        # killed (status still 'running'), interrupted, or finished shorter (--extend): go on
-        # from its checkpoint
         cmd = [sys.executable, "-m", "ssf_taichi", "scene", "helix_mixer", "--resume", str(d), "--no-progress"]
         if longer_ok:
             cmd += ["--extend", "--rotations", str(a.rotations)]
@@ -65,13 +73,23 @@ def run_case(case, a, out: Path, extra=()):
                "--frames", str(a.frames)]
         for kv in list(a.set) + list(extra):
             cmd += ["--set", kv]
+    cmd += ["--threads", str(case_threads(a))]
     if a.deadline is not None:   # --max-hours: what is left of it, or not started at all
         left = a.deadline - time.time()
         if left <= 0:
-            print(f"case {case}: not started (the --max-hours limit has passed; the same command starts it)",
-                  flush=True)
-            return tag, {"status": "not started"}
+            return "skip", f"case {case}: not started (the --max-hours limit has passed; the same command starts it)"
         cmd += ["--max-hours", repr(left / 3600.0)]
+    return "run", cmd
+
+
+def run_case(case, a, out: Path, extra=()):
+    tag = f"case{case}" + ("".join("_" + e.replace("=", "-") for e in extra))
+    d = out / tag
+    summ = d / "summary.json"
+    what, cmd = case_command(case, a, d, extra)
+    if what != "run":
+        print(cmd, flush=True)
+        return tag, (json.loads(summ.read_text()) if what == "reuse" else {"status": "not started"})
     with open(out / f"{tag}.log", "a") as log:
         rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ, TI_SKIP_VERSION_CHECK="ON"))
     return tag, (json.loads(summ.read_text()) if summ.exists() else {"status": f"failed rc={rc}"})
@@ -269,7 +287,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cases", type=int, nargs="*", default=[1, 2, 3, 4, 5, 6])
     ap.add_argument("--rotations", type=float, default=12.0)
-    ap.add_argument("--jobs", type=int, default=1)
+    ap.add_argument("--jobs", type=int, default=1, help="cases run side by side")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="CPU threads per case (default: the cores divided by --jobs, at least 1)")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--friction-study", action="store_true", help="also case 1 without wall friction")
     ap.add_argument("--set", action="append", default=[])
@@ -286,6 +306,8 @@ def main(argv=None):
                     "blade rotations (no runs)")
     a = ap.parse_args(argv)
     a.deadline = None if a.max_hours is None else time.time() + 3600.0 * a.max_hours
+    if a.jobs < 1 or (a.threads is not None and a.threads < 1):
+        ap.error(f"--jobs and --threads must be >= 1; got {a.jobs} and {a.threads}")
     if a.extend and not a.resume:
         ap.error("--extend goes on from the runs' checkpoints: give it with --resume")
     out = Path(a.out)

@@ -242,10 +242,10 @@ class RunAnalysis:
                                 {f"{n:.2f} rot": C for n, c, C in sel},
                                 "axial position from end plate (m)", "fraction of colour 1 (-)",
                                 "axial concentration profiles")
-            out = axial_results(self.profiles, L, ax["n_slices"], bool(self.setup.omega))
+            n_s, sa = _axial_entropy_series(self.profiles)
+            out = axial_results(self.profiles, L, ax["n_slices"], bool(self.setup.omega), series=(n_s, sa))
             res.update(out)
             if "final_axial_entropy" in out:
-                n_s, sa = _axial_entropy_series(self.profiles)
                 plots.plot_series(w.dir / "plots" / "axial_entropy.png", n_s, {"axial slice entropy": sa},
                                   "rotations (-)", "S (-)", f"{self.setup.model.info.get('title', '')} "
                                   "axial mixing (entropy of the slice profile)", hline=MIXED_ENTROPY)
@@ -259,14 +259,15 @@ class RunAnalysis:
         return res
 
 
-def axial_results(profiles, length_m: float, n_slices: int, rotating: bool) -> dict:
+def axial_results(profiles, length_m: float, n_slices: int, rotating: bool, series=None) -> dict:
     """Axial-mixing results of a 3D drum run (docs/model.md section 4) from its profiles
     [(rotations, slice centres in drum-centred coordinates (m), fraction of colour 1)]:
     `dispersion_m2_per_rev` (Eq. 3.10 fitted jointly to the profiles after 0.05 rotation; None
     without any), `dispersion_by_rotation_m2_per_rev` (one fit per whole rotation, the thesis'
     read-out), `rotations_to_axial_mixed` (Eq. 3.10 extrapolated to S = 0.9) and, for a rotating
     drum, the measured `final_axial_entropy` and `rotations_to_axial_mixed_measured` (Eq. 3.11 of
-    the slice profiles, no diffusion assumed)."""
+    the slice profiles, no diffusion assumed; `series`: their (rotations, entropy) where the
+    caller has worked them out already)."""
     L = float(length_m)
     res = {}
     use = [(n, c, C) for n, c, C in profiles if n > 0.05]
@@ -282,7 +283,7 @@ def axial_results(profiles, length_m: float, n_slices: int, rotating: bool) -> d
         res["dispersion_m2_per_rev"] = None
     # measured, not extrapolated: the read-out without diffusion, from the profiles (kept over
     # resumes in the checkpoint, unlike a metrics column added later)
-    n_s, sa = _axial_entropy_series(profiles)
+    n_s, sa = _axial_entropy_series(profiles) if series is None else series
     ok = np.isfinite(n_s) & np.isfinite(sa)
     if ok.any() and rotating:
         res["final_axial_entropy"] = float(sa[ok][-1])

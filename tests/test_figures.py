@@ -65,3 +65,35 @@ def test_plateau_line_reads_the_fit_and_flags_an_extrapolation():
     kink = np.where(r < 12, 0.5 - 0.4 * np.exp(-r / 3.0), 0.5 - 0.4 * np.exp(-4.0) + 0.02 * (r - 12))
     assert "not levelling off as fitted" in vm.plateau_text(r[r <= 17], kink[r <= 17])
     assert "not levelling off as fitted" not in sat
+
+
+def _args(**kw):
+    import argparse
+    a = dict(jobs=1, threads=None, resume=False, extend=False, rotations=12.0, frames=30, set=[],
+             deadline=None)
+    a.update(kw)
+    return argparse.Namespace(**a)
+
+
+def test_side_by_side_cases_share_the_cores(tmp_path, monkeypatch):
+    """--jobs J gives each case cores // J threads (a partitioned run beside another one spins),
+    --threads overrides; a killed run resumes from its checkpoint with them; a finished run is
+    reused and a passed --max-hours starts nothing."""
+    vm = _validate_mixer()
+    monkeypatch.setattr(vm.os, "cpu_count", lambda: 4)
+    d = tmp_path / "case2"
+    what, cmd = vm.case_command(2, _args(jobs=2), d)
+    assert what == "run" and cmd[cmd.index("--threads") + 1] == "2" and "case=2" in cmd
+    assert vm.case_command(2, _args(jobs=8), d)[1][-1] == "1"
+    assert vm.case_command(2, _args(jobs=1), d)[1][-1] == "4"
+    assert vm.case_command(2, _args(jobs=2, threads=3), d)[1][-1] == "3"
+    d.mkdir()
+    (d / "checkpoint.npz").write_bytes(b"")
+    (d / "summary.json").write_text(json.dumps(dict(status="running", rotations=12.0)))
+    what, cmd = vm.case_command(2, _args(jobs=2, resume=True), d)
+    assert what == "run" and cmd[cmd.index("--resume") + 1] == str(d) and cmd[-2:] == ["--threads", "2"]
+    (d / "summary.json").write_text(json.dumps(dict(status="completed", rotations=12.0)))
+    assert vm.case_command(2, _args(resume=True), d)[0] == "reuse"
+    what, cmd = vm.case_command(2, _args(resume=True, extend=True, rotations=60.0), d)
+    assert what == "run" and cmd[cmd.index("--rotations") + 1] == "60.0"
+    assert vm.case_command(2, _args(deadline=0.0), d)[0] == "skip"
