@@ -14,8 +14,16 @@ from pathlib import Path
 
 import pytest
 
+# Kernel compilation, not running, is most of this suite's time (a cold run of tests/test_reorder.py:
+# 104 s, of which 80 s compiling 523 kernels; 25 s with every kernel in Taichi's offline cache).
+# Tests therefore compile with LLVM's lowest level and without Taichi's IR optimisations (same
+# module: 45 s cold); scenes, benchmarks and README command 1 keep Taichi's defaults, and
+# tests/test_compile_modes.py checks that a run gives the same result under both.
+os.environ.setdefault("TI_OPT_LEVEL", "0")
+os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")
 
-@pytest.fixture(scope="module")
+
+@pytest.fixture
 def ti_cpu():
     """Fresh CPU / float64 Taichi runtime for the requesting module."""
     from ssf_taichi import runtime
