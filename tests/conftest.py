@@ -1,8 +1,10 @@
 """Shared fixtures for the test suite.
 
 Taichi may be initialised only through `ssf_taichi.runtime.init`, and a re-init invalidates every
-field. So each test module that needs Taichi requests the module-scoped `ti_cpu` fixture: one
-init per module, and no test keeps a field (or a Simulation) beyond its module.
+field. So each test that needs Taichi requests the `ti_cpu` fixture: one init per test (0.13 s),
+and no test keeps a field (or a Simulation) beyond itself. A fresh init numbers a test's fields
+from the start again, so a configuration that an earlier test compiled is read from Taichi's
+offline cache instead of being compiled a second time.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")
 
 @pytest.fixture
 def ti_cpu():
-    """Fresh CPU / float64 Taichi runtime for the requesting module."""
+    """Fresh CPU / float64 Taichi runtime for the requesting test."""
     from ssf_taichi import runtime
 
     runtime.init("cpu", "f64")

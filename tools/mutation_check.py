@@ -93,7 +93,8 @@ FIRST_TESTS = {
     "ssf_taichi/grid.py": ("tests/test_list_repair.py", "tests/test_grid.py"),
     "ssf_taichi/neighbours.py": ("tests/test_list_repair.py", "tests/test_engine_design.py",
                                  "tests/test_grid.py"),
-    "ssf_taichi/engine.py": ("tests/test_engine_design.py", "tests/test_list_repair.py"),
+    "ssf_taichi/engine.py": ("tests/test_engine_design.py", "tests/test_list_repair.py",
+                             "tests/test_reorder.py"),   # the host reads of a reordered bed
     "ssf_taichi/forces.py": ("tests/test_forces_motion.py", "tests/test_engine_design.py"),
     "ssf_taichi/twophase/solver.py": ("tests/test_twophase.py",),
     "ssf_taichi/twophase/grid.py": ("tests/test_twophase.py",),
