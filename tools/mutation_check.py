@@ -28,7 +28,7 @@ How to run
   python tools/mutation_check.py --list             # the table, with the snippet check
   python tools/mutation_check.py --only contact.normal_spring_sign walls.mantle_normal_outward
   options: --jobs N (mutants in parallel, default 1: the reference machine has 2 cores),
-           --timeout S (per suite run, default 900 s), --keep (keep the temporary copies and
+           --timeout S (per suite run, default 1800 s), --keep (keep the temporary copies and
            logs), --json OUT (machine-readable results), --skip-baseline (only with --only, for
            quick iterations on one mutant), --retries N / --retry-wait S (re-snapshot and retry
            a failing baseline, e.g. while a colleague is in the middle of an edit).
@@ -42,6 +42,10 @@ How long it takes
   cache, 6-8 min cold or loaded); a killed mutant costs its Taichi compilation plus the tests up
   to the first failure, 3-70 s (median 6 s: the physics-heavy test files run first, the tests of
   the mutated module before them); a survivor costs a full suite run (2-5 min).
+  Since the suite grew to 560+ tests (light compiles, tests/conftest.py), one serial run of it
+  takes longer than the 900 s this script first allowed: `reorder.inverse_mapping`, killed only
+  by tests/test_reorder.py, timed out at 900 s with a kernel cache still filling (killed in
+  302 s once that file ran early). Hence the 1800 s default.
 
 Policy
   Run this check, and keep it green (every mutant killed), before closing any change to the
@@ -117,7 +121,7 @@ FIRST_TESTS = {
     "ssf_taichi/analysis/axial.py": ("tests/test_analysis.py", "tests/test_readouts.py"),
     "ssf_taichi/twophase/appendix.py": ("tests/test_twophase.py",),
 }
-DEFAULT_TIMEOUT_S = 900
+DEFAULT_TIMEOUT_S = 1800   # above one serial run of the whole suite with a cold kernel cache
 #: top-level entries of the repository that are not copied
 SKIP_TOP = {".git", ".venv", "outputs", ".pytest_cache", "build"}
 #: entries skipped at any depth
