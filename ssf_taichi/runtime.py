@@ -7,6 +7,9 @@ machines without a GPU, `ti.gpu` can crash inside Taichi's OpenGL probe, so it i
 Taichi's start-up banner (`[Taichi] version ...` at import, `[Taichi] Starting on arch=...` in
 `ti.init`) is kept out of the output unless `set_verbose(True)` (the CLI's --verbose) or the
 environment variable ENABLE_TAICHI_HEADER_PRINT=1 asks for it.
+With SSF_SHORT_SOURCE_INFO=1 in the environment (the test suite sets it) `init()` makes Taichi's
+compiler keep a one-line source reference per statement instead of a wrapped excerpt with a
+caret line (`short_source_info`): the same kernels, about 30 % less compile time.
 """
 from __future__ import annotations
 
@@ -41,6 +44,30 @@ def _has_nvidia() -> bool:
                                                and os.path.exists("/proc/driver/nvidia"))
 
 
+def short_source_info() -> bool:
+    """Make Taichi's AST transformer record, for each statement and expression it compiles, only
+    `File "...", line N, in f:` and that source line (for compile-error messages and the IR's
+    debug info) instead of the source excerpt wrapped to 80 columns with a caret line under the
+    expression. Taichi builds that excerpt eagerly for every node of every kernel and ti.func it
+    compiles, whether or not an error ever needs it: measured on a small 3D bed's Simulation
+    (32 kernels, offline cache warm), its AST transformation took 2.27 s, 1.08 s with this, and
+    the whole build-and-600-steps 4.07 s against 2.80 s. The generated code is the same.
+    Returns False (and changes nothing) where this Taichi lacks the private method."""
+    try:
+        from taichi.lang.ast import ast_transformer_utils as atu
+        ctx_cls = atu.ASTTransformerContext
+        ctx_cls.get_pos_info   # noqa: B018 - the method this replaces must exist
+    except (ImportError, AttributeError):
+        return False
+
+    def get_pos_info(self, node):
+        return (f'File "{self.file}", line {node.lineno + self.lineno_offset}, '
+                f'in {self.func.func.__name__}:\n{self.src[node.lineno - 1]}\n')
+
+    ctx_cls.get_pos_info = get_pos_info
+    return True
+
+
 def resolve_arch(arch: str) -> str:
     """Map a user arch name to a concrete backend name ('cpu', 'cuda', 'vulkan')."""
     from .errors import SSFInputError
@@ -62,6 +89,8 @@ def init(arch: str = "cpu", precision: str = DEFAULT_PRECISION, seed: int = 0,
     if precision not in PRECISIONS:
         raise SSFInputError(f"precision must be one of {', '.join(PRECISIONS)}; got {precision!r}")
     concrete = resolve_arch(arch)
+    if os.environ.get("SSF_SHORT_SOURCE_INFO", "0") == "1":
+        short_source_info()
     ti_arch = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[concrete]
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=ti_arch, default_fp=fp, default_ip=ti.i32, random_seed=int(seed),
