@@ -9,7 +9,8 @@ Taichi's start-up banner (`[Taichi] version ...` at import, `[Taichi] Starting o
 environment variable ENABLE_TAICHI_HEADER_PRINT=1 asks for it.
 With SSF_SHORT_SOURCE_INFO=1 in the environment (the test suite sets it) `init()` makes Taichi's
 compiler keep a one-line source reference per statement instead of a wrapped excerpt with a
-caret line (`short_source_info`): the same kernels, about 30 % less compile time.
+caret line (`short_source_info`): the same kernels, half the time of Taichi's AST
+transformation (a cold run of the suite: 11 % less time, most of a cold compile being LLVM's).
 """
 from __future__ import annotations
 

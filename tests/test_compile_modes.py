@@ -1,8 +1,8 @@
 """The suite compiles kernels with LLVM's lowest level, without Taichi's IR optimisations and with
 one-line source references (tests/conftest.py: compiling is most of the suite's time); users run
-Taichi's defaults. The same
-short drum run under both modes must give the same bed to round-off: a kernel that the optimiser
-changes, or a test that passes only because of the light compile, breaks this.
+Taichi's defaults. The same short drum run under both modes must give the same bed to round-off:
+a kernel that the optimiser changes, or a test that passes only because of the light compile,
+breaks this.
 """
 import json
 import os
@@ -61,7 +61,11 @@ def test_short_source_info_still_names_the_failing_line(ti_cpu):
 
     from ssf_taichi import runtime
 
-    assert os.environ.get("SSF_SHORT_SOURCE_INFO") == "1" and runtime.short_source_info()
+    from taichi.lang.ast.ast_transformer_utils import ASTTransformerContext
+
+    # runtime.init (the ti_cpu fixture) installed it, because conftest set the variable
+    assert os.environ.get("SSF_SHORT_SOURCE_INFO") == "1"
+    assert ASTTransformerContext.get_pos_info.__module__ == runtime.__name__
     x = ti.field(ti.f64, 4)
 
     @ti.kernel
